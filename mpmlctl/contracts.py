@@ -1,0 +1,146 @@
+"""The contracts between the core and its plugins.
+
+A plugin is a class with a ``Config`` class attribute (a pydantic model validating its profile
+section) and a constructor taking that config. The core only ever talks to plugins through the
+three protocols below; see ``docs/plugins.md``.
+
+Joint order everywhere: (ankle, knee, hip, arm). Angles in rad, rates in rad/s, voltages in V.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import ClassVar, Protocol, runtime_checkable
+
+import numpy as np
+import numpy.typing as npt
+from pydantic import BaseModel
+
+FloatArray = npt.NDArray[np.float64]
+State = dict[str, FloatArray]
+"""Checkpointable state of a component: named float arrays only (saved as .npz, never pickled)."""
+
+
+@dataclass(frozen=True, slots=True)
+class Observation:
+    """What a plant reports after a reset or a control step."""
+
+    q: FloatArray
+    """Joint angles (ankle, knee, hip, arm), rad, shape (4,)."""
+    qdot: FloatArray
+    """Joint rates, rad/s, shape (4,)."""
+    temperature: float
+    """Mean knee-motor temperature, degC (a constant ambient value where a plant has no thermal model)."""
+    time: float
+    """Time since the episode started, s."""
+
+    @property
+    def x(self) -> FloatArray:
+        """The model state (q, qdot), shape (8,)."""
+        return np.concatenate([self.q, self.qdot])
+
+
+@dataclass(frozen=True, slots=True)
+class Transition:
+    """One control step as a learner sees it."""
+
+    obs: Observation
+    h_ref: float
+    """Root-height setpoint in force during the step, m."""
+    action: FloatArray
+    """The learner's own action a (V), before it was added to the nominal action."""
+    u_nominal: FloatArray
+    """The nominal controller's action (V); zeros when there is no nominal controller."""
+    next_obs: Observation
+    next_h_ref: float
+    next_action: FloatArray
+    """The behaviour action the learner chose in ``next_obs`` (needed by the SARSA-style TD error)."""
+    cost: float
+    """The task cost L evaluated at ``next_obs`` with ``h_ref``."""
+    mismatch: float
+    """||q_plant(t+1) - q_ideal(t+1)||_2 over the four angles, rad."""
+    failed: bool
+    """A fall or another failure: the transition is absorbing."""
+
+
+@runtime_checkable
+class Plant(Protocol):
+    """A robot: the frictionless model, a simulator, or servos on a serial bus."""
+
+    Config: ClassVar[type[BaseModel]]
+    dt: float
+    """Control period, s."""
+    realtime: bool
+    """True when ``step`` is paced by the wall clock (hardware)."""
+    teleports: bool
+    """True when ``reset`` can place the robot at any pose; False when it must be driven there."""
+
+    def reset(self, q: FloatArray) -> Observation:
+        """Start an episode at angles ``q`` (rad, shape (4,)) with zero rates."""
+        ...
+
+    def step(self, u: FloatArray) -> Observation:
+        """Apply voltages ``u`` (V, shape (4,)) for one control period (zero-order hold).
+
+        Raises ``ActionError`` for a wrong shape or a non-finite value and leaves the state unchanged.
+        """
+        ...
+
+    def snapshot(self) -> State:
+        """State that survives an episode reset (for example motor temperatures)."""
+        ...
+
+    def restore(self, state: State) -> None: ...
+
+    def close(self) -> None:
+        """Safe stop: on hardware, torque off. Idempotent."""
+        ...
+
+
+@runtime_checkable
+class Controller(Protocol):
+    """A nominal controller working on the idealized model."""
+
+    Config: ClassVar[type[BaseModel]]
+
+    def reset(self, obs: Observation, h_ref: float) -> None:
+        """Start of an episode: initialise the plan (for NMPC, a few initialisation iterations)."""
+        ...
+
+    def act(self, obs: Observation, h_ref: float) -> FloatArray:
+        """Nominal voltages (V, shape (4,)), always finite and within the controller's own bounds."""
+        ...
+
+    @property
+    def info(self) -> Mapping[str, float]:
+        """Counters of the last ``act`` call, for example ``{"fallback": 0.0}``."""
+        ...
+
+    def snapshot(self) -> State: ...
+
+    def restore(self, state: State) -> None: ...
+
+
+@runtime_checkable
+class Learner(Protocol):
+    """A learned compensation (or a whole policy when ``needs_controller`` is False)."""
+
+    Config: ClassVar[type[BaseModel]]
+    needs_controller: bool
+
+    def reset(self) -> None:
+        """Start of an episode: clear traces and exploration noise."""
+        ...
+
+    def act(
+        self, obs: Observation, h_ref: float, u_nominal: FloatArray, rng: np.random.Generator | None
+    ) -> FloatArray:
+        """The learner's action (V, shape (4,)); ``rng`` None means greedy (no exploration)."""
+        ...
+
+    def update(self, transition: Transition) -> None: ...
+
+    def snapshot(self) -> State: ...
+
+    def restore(self, state: State) -> None: ...
