@@ -1,0 +1,1 @@
+"""Benchmarks of mpmlctl; each module registers with ``mpmlctl.bench.benchmark``."""

@@ -1,0 +1,133 @@
+"""``mpmlctl train``: learn a compensation on top of the nominal controller, with run folders and resume."""
+
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+
+import typer
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TaskProgressColumn, TextColumn, TimeRemainingColumn
+from rich.table import Table
+
+from mpmlctl.cli.app import SET_OPTION, app, command, console
+from mpmlctl.errors import ConfigError
+from mpmlctl.profiles import Profile, load_profile, profile_from_dict, read_toml
+from mpmlctl.runs import RunFolder, check_writable, command_line, default_run_path, package_versions
+from mpmlctl.training import Progress as TrainProgress
+from mpmlctl.training import Trainer, build_loop, summarize_test
+
+
+def _resume_target(resume: Path, profile_name: str | None, overrides: list[str]) -> tuple[RunFolder, Profile, dict[str, object]]:
+    run = RunFolder(resume)
+    info = run.info()
+    if profile_name is not None and Path(profile_name).stem != info["profile"]:
+        raise ConfigError(
+            f"--resume {resume}: that run is of profile '{info['profile']}', not '{profile_name}';"
+            " drop --profile or resume a run of that profile"
+        )
+    if overrides:
+        raise ConfigError("--set cannot change a run being resumed; start a new run instead")
+    profile = profile_from_dict(read_toml(resume / "profile.toml"), str(info["profile"]), str(resume / "profile.toml"))
+    return run, profile, info
+
+
+def _progress_bar() -> Progress:
+    return Progress(
+        TextColumn("[bold]{task.description}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TaskProgressColumn(),
+        TextColumn("{task.fields[rate]:>6.0f} steps/s"),
+        TimeRemainingColumn(),
+        TextColumn("ep {task.fields[episodes]}  falls {task.fields[falls]}  test: {task.fields[test]}"),
+        console=console,
+        transient=False,
+    )
+
+
+def _test_text(rows: list[dict[str, object]]) -> str:
+    summary = summarize_test(rows)  # type: ignore[arg-type]
+    if not summary:
+        return "-"
+    return f"{summary['squats']:.1f} squats, L^u {summary['L_u']:.3g}, L^l {summary['L_l']:.3g}"
+
+
+@app.command("train")
+@command
+def train_command(
+    profile: str | None = typer.Option(None, "--profile", "-p", help="Profile name or .toml path."),
+    steps: int | None = typer.Option(None, "--steps", min=1, help="Learning steps (default: the profile's)."),
+    seed: int = typer.Option(0, "--seed", min=0, help="Seed of every random choice in the run."),
+    overrides: list[str] = SET_OPTION,
+    out: Path = typer.Option(Path("runs"), "--out", help="Folder under which run folders are made."),
+    resume: Path | None = typer.Option(None, "--resume", help="Continue this run folder from its last checkpoint."),
+) -> None:
+    """Train PROFILE's learner on its plant, with greedy test episodes and checkpoints."""
+    if resume is not None:
+        run, resolved, info = _resume_target(resume, profile, overrides)
+        seed = int(info["seed"])  # type: ignore[call-overload]
+        total = steps or int(info["steps"])  # type: ignore[call-overload]
+    else:
+        if profile is None:
+            raise ConfigError("train needs --profile NAME (see 'mpmlctl profiles') or --resume RUN")
+        resolved = load_profile(profile, overrides)
+        if resolved.learner is None:
+            raise ConfigError(f"profile '{resolved.name}' has no [learner] section; nothing to train (try 'mpmlctl eval')")
+        total = steps or resolved.training.steps
+        check_writable(out)
+    loop = build_loop(resolved)
+    created = False
+    try:
+        if resume is None:
+            info = {"profile": resolved.name, "seed": seed, "steps": total, "command": command_line(),
+                    "versions": package_versions(), "status": "running"}
+            run = RunFolder.create(default_run_path(out, resolved.name, seed), resolved.to_toml(), info)
+            created = True
+        trainer = Trainer(resolved, loop, run, seed, total)
+        latest = run.latest_checkpoint() if resume is not None else None
+        if latest is not None:
+            trainer.restore(latest)
+            console.print(f"resuming {run.path} at step {trainer.steps}")
+        _train(trainer, run)
+    except BaseException:
+        if created and not run.checkpoint_folders():
+            shutil.rmtree(run.path, ignore_errors=True)
+        raise
+    finally:
+        loop.plant.close()
+
+
+def _train(trainer: Trainer, run: RunFolder) -> None:
+    with _progress_bar() as bar:
+        task = bar.add_task(trainer.profile.name, total=trainer.total_steps, completed=trainer.steps, rate=0.0,
+                            episodes=trainer.episodes, falls=0, test="-")
+        start_steps = trainer.steps
+
+        def show(p: TrainProgress) -> None:
+            elapsed = bar.tasks[0].elapsed or 1e-9
+            bar.update(task, completed=p.steps, rate=(p.steps - start_steps) / elapsed, episodes=p.episodes,
+                       falls=p.falls, test=_test_text(p.last_test))
+
+        try:
+            trainer.train(show)
+        except KeyboardInterrupt:
+            run.update_info(status="interrupted")
+            bar.stop()
+            typer.echo(f"interrupted; checkpoint saved at step {trainer.saved_steps}. "
+                       f"Resume with: mpmlctl train --resume {run.path}", err=True)
+            raise typer.Exit(130) from None
+    run.update_info(status="done")
+    _print_summary(trainer, run)
+
+
+def _print_summary(trainer: Trainer, run: RunFolder) -> None:
+    table = Table(title=f"{trainer.profile.name}: last test episodes after {trainer.steps} steps")
+    for column in ("pose", "squats", "L", "E", "falls", "violations", "rmse"):
+        table.add_column(column)
+    for row in trainer.metrics[-2:]:
+        upper = row["pose"] == "sitting"
+        table.add_row(str(row["pose"]), f"{float(row['squats']):.1f}",
+                      f"{float(row['L_u' if upper else 'L_l']):.4g}", f"{float(row['E_u' if upper else 'E_l']):.4g}",
+                      str(row["falls"]), str(row["violations"]), f"{float(row['rmse']):.3g}")
+    console.print(table)
+    console.print(f"run folder: {run.path}")

@@ -1,0 +1,165 @@
+"""One closed-loop episode, read top to bottom like the paper's Fig. 2.
+
+    x_k -> task (setpoint, cost, falls) -> NMPC u_hat = pi_NMPC(x_k, h_ref) -> learner u_rl = pi(s_k) + n
+        -> plant.step(clip(u_hat + u_rl)) -> x_{k+1} -> learner.update (reward from its own signal)
+
+The same loop serves learning episodes (exploration and updates) and greedy test episodes.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from mpmlctl.contracts import Controller, FloatArray, Learner, Observation, Plant, Transition
+from mpmlctl.errors import ActionError
+from mpmlctl.leo import params
+from mpmlctl.task import SquatTask, StepOutcome
+
+JOINTS = ("ankle", "knee", "hip", "arm")
+N_JOINTS = len(JOINTS)
+Predictor = Callable[[FloatArray, FloatArray], FloatArray]
+"""One control step of the idealized model: (x (8,), u (4,)) -> x_next (8,)."""
+
+TRAJECTORY_COLUMNS = (
+    ["time"]
+    + [f"q_{j}" for j in JOINTS]
+    + [f"qdot_{j}" for j in JOINTS]
+    + ["h", "h_ref"]
+    + [f"u_nmpc_{j}" for j in JOINTS]
+    + [f"u_rl_{j}" for j in JOINTS]
+    + [f"u_{j}" for j in JOINTS]
+    + ["cost", "mismatch", "temperature"]
+)
+
+
+@dataclass
+class EpisodeResult:
+    """What one episode did. ``cost_to_switch`` and ``mismatch_to_switch`` run from the start until the
+    first setpoint switch (the whole episode if it never switched): L^u / E^u from the sitting start,
+    L^l / E^l from the standing start."""
+
+    pose: int
+    steps: int
+    switches: int
+    switch_times: list[float]
+    cost_to_switch: float
+    mismatch_to_switch: float
+    reached: bool
+    cost: float
+    mismatch_sq: float
+    falls: int
+    failures: int
+    violations: int
+    fallbacks: int
+    trajectory: list[list[float]] | None = field(default=None, repr=False)
+
+    @property
+    def squats(self) -> float:
+        return self.switches / 2.0
+
+    @property
+    def rmse(self) -> float:
+        """Root mean square of ||q(t+1) - q_hat(t+1)|| over the episode's transitions, rad."""
+        return float(np.sqrt(self.mismatch_sq / self.steps)) if self.steps else 0.0
+
+
+@dataclass
+class Loop:
+    """The closed loop's components. ``controller`` or ``learner`` may be absent."""
+
+    plant: Plant
+    task: SquatTask
+    predict: Predictor
+    controller: Controller | None = None
+    learner: Learner | None = None
+
+    def nominal(self, obs: Observation, h_ref: float) -> FloatArray:
+        if self.controller is None:
+            return np.zeros(N_JOINTS)
+        return self.controller.act(obs, h_ref)
+
+    def learned(self, obs: Observation, h_ref: float, u_nom: FloatArray, rng: np.random.Generator | None) -> FloatArray:
+        if self.learner is None:
+            return np.zeros(N_JOINTS)
+        return self.learner.act(obs, h_ref, u_nom, rng)
+
+    def episode(
+        self,
+        start: int | np.random.Generator,
+        *,
+        rng: np.random.Generator | None,
+        learn: bool,
+        max_steps: int | None = None,
+        record: bool = False,
+    ) -> EpisodeResult:
+        """Run one episode from start pose ``start`` (0 sitting, 1 standing, or drawn from a Generator).
+
+        ``rng`` None means greedy: no exploration noise.
+        """
+        task, plant = self.task, self.plant
+        q0, h_ref = task.start(start)
+        pose = 0 if h_ref == task.config.h_high else 1
+        obs = plant.reset(q0)
+        if self.controller is not None:
+            self.controller.reset(obs, h_ref)
+        if self.learner is not None:
+            self.learner.reset()
+        u_nom = self.nominal(obs, h_ref)
+        a = self.learned(obs, h_ref, u_nom, rng)
+
+        limit = task.episode_steps if max_steps is None else min(max_steps, task.episode_steps)
+        result = EpisodeResult(pose, 0, 0, [], 0.0, 0.0, False, 0.0, 0.0, 0, 0, 0, 0, [] if record else None)
+        pending: Transition | None = None
+        for k in range(limit):
+            u = np.clip(u_nom + a, -params.VOLTAGE_LIMIT, params.VOLTAGE_LIMIT)
+            if not np.all(np.isfinite(u)):
+                raise ActionError(f"non-finite action at step {k}: nominal {u_nom}, learned {a}")
+            next_obs = plant.step(u)
+            if learn and pending is not None and self.learner is not None:
+                self.learner.update(pending)  # after the command has left: never delays it
+            outcome = task.step(next_obs)
+            q_ideal = self.predict(obs.x, u_nom)[: N_JOINTS]
+            mismatch = float(np.linalg.norm(next_obs.q - q_ideal))
+            self._account(result, k, next_obs, outcome, mismatch)
+            if result.trajectory is not None:
+                result.trajectory.append(_row(next_obs, h_ref, u_nom, a, u, outcome.cost, mismatch))
+
+            last = outcome.done or k == limit - 1
+            next_h_ref = outcome.h_ref_next
+            next_u_nom = np.zeros(N_JOINTS) if outcome.failed else self.nominal(next_obs, next_h_ref)
+            next_a = np.zeros(N_JOINTS) if outcome.failed else self.learned(next_obs, next_h_ref, next_u_nom, rng)
+            pending = Transition(obs, h_ref, a, u_nom, next_obs, next_h_ref, next_a, outcome.cost, mismatch, outcome.failed)
+            obs, h_ref, u_nom, a = next_obs, next_h_ref, next_u_nom, next_a
+            if last:
+                break
+        if learn and pending is not None and self.learner is not None:
+            self.learner.update(pending)
+        return result
+
+    def _account(self, result: EpisodeResult, k: int, obs: Observation, outcome: StepOutcome, mismatch: float) -> None:
+        result.steps = k + 1
+        result.cost += outcome.cost
+        result.mismatch_sq += mismatch * mismatch
+        if not result.reached:
+            result.cost_to_switch += outcome.cost
+            result.mismatch_to_switch += mismatch
+        if outcome.switched:
+            result.switches += 1
+            result.switch_times.append(round(obs.time, 6))
+            result.reached = True
+        result.falls += int(outcome.fell)
+        result.failures += int(outcome.failed)
+        result.violations += int(outcome.violation)
+        if self.controller is not None:
+            result.fallbacks += int(self.controller.info.get("fallback", 0.0))
+
+
+def _row(obs: Observation, h_ref: float, u_nom: FloatArray, a: FloatArray, u: FloatArray, cost: float,
+         mismatch: float) -> list[float]:
+    from mpmlctl.leo.kinematics import root_height
+
+    return [obs.time, *obs.q, *obs.qdot, float(root_height(obs.q)), h_ref, *u_nom, *a, *u, cost, mismatch,
+            obs.temperature]

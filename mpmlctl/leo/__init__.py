@@ -1,0 +1,1 @@
+"""The robot Leo: parameters (one source of truth), kinematics, dynamics and URDF."""

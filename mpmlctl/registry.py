@@ -1,0 +1,109 @@
+"""Plugin discovery through entry points.
+
+Discovery is lazy: listing names reads package metadata only; a plugin module is imported when a
+profile names it (or when ``mpmlctl plugins`` checks its status).
+"""
+
+from __future__ import annotations
+
+import difflib
+import inspect
+from dataclasses import dataclass
+from importlib.metadata import EntryPoint, entry_points
+from typing import Literal, get_args
+
+from pydantic import BaseModel
+
+from mpmlctl.contracts import Controller, Learner, Plant
+from mpmlctl.errors import PluginError
+
+Group = Literal["plants", "controllers", "learners"]
+GROUPS: tuple[Group, ...] = get_args(Group)
+PROTOCOLS: dict[Group, type] = {"plants": Plant, "controllers": Controller, "learners": Learner}
+KIND: dict[Group, str] = {"plants": "plant", "controllers": "controller", "learners": "learner"}
+
+
+def entry_point_group(group: Group) -> str:
+    return f"mpmlctl.{group}"
+
+
+@dataclass(frozen=True)
+class PluginStatus:
+    group: Group
+    name: str
+    target: str
+    distribution: str
+    version: str
+    problem: str | None
+
+    @property
+    def ok(self) -> bool:
+        return self.problem is None
+
+
+def available(group: Group) -> dict[str, EntryPoint]:
+    """Entry points of ``group`` by name, without importing anything."""
+    return {ep.name: ep for ep in entry_points(group=entry_point_group(group))}
+
+
+def protocol_problems(cls: object, group: Group) -> list[str]:
+    """What keeps ``cls`` from meeting the protocol of ``group`` (empty when it conforms)."""
+    if not inspect.isclass(cls):
+        return [f"is a {type(cls).__name__}, expected a class"]
+    problems = []
+    config = getattr(cls, "Config", None)
+    if not (inspect.isclass(config) and issubclass(config, BaseModel)):
+        problems.append("has no 'Config' pydantic model class attribute")
+    protocol = PROTOCOLS[group]
+    for name, member in vars(protocol).items():
+        if name.startswith("_") or name == "Config":
+            continue
+        if (callable(member) or isinstance(member, property)) and not hasattr(cls, name):
+            problems.append(f"lacks method '{name}'")
+    return problems
+
+
+def _describe(ep: EntryPoint) -> tuple[str, str]:
+    dist = ep.dist
+    return (dist.name, dist.version) if dist is not None else ("?", "?")
+
+
+def _load(ep: EntryPoint, group: Group) -> type:
+    dist, _ = _describe(ep)
+    where = f"{KIND[group]} plugin '{ep.name}' (entry point {ep.value}, distribution {dist})"
+    try:
+        cls = ep.load()
+    except Exception as exc:  # a broken third-party module may raise anything
+        raise PluginError(f"{where} failed to import: {type(exc).__name__}: {exc}") from exc
+    problems = protocol_problems(cls, group)
+    if problems:
+        raise PluginError(f"{where} does not meet the {PROTOCOLS[group].__name__} contract: {'; '.join(problems)}")
+    return cls  # type: ignore[no-any-return]
+
+
+def load_plugin(group: Group, name: str) -> type:
+    """The plugin class registered as ``name`` in ``group``; a clear PluginError otherwise."""
+    found = available(group)
+    if name not in found:
+        close = difflib.get_close_matches(name, found, n=1)
+        hint = f"did you mean '{close[0]}'? " if close else ""
+        known = ", ".join(sorted(found)) or "none"
+        raise PluginError(
+            f"unknown {KIND[group]} plugin '{name}'; {hint}known: {known} (see 'mpmlctl plugins')"
+        )
+    return _load(found[name], group)
+
+
+def statuses() -> list[PluginStatus]:
+    """Every registered plugin with its status; a broken one never hides the others."""
+    rows = []
+    for group in GROUPS:
+        for name, ep in sorted(available(group).items()):
+            dist, version = _describe(ep)
+            try:
+                _load(ep, group)
+                problem = None
+            except PluginError as exc:
+                problem = str(exc)
+            rows.append(PluginStatus(group, name, ep.value, dist, version, problem))
+    return rows

@@ -1,0 +1,1 @@
+"""Learner plugins: dpg, cal, mpml on one DPG core."""

@@ -1,0 +1,1 @@
+"""Plant plugins: ideal (CasADi RK4), pybullet, dynamixel."""

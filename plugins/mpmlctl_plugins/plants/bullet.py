@@ -1,0 +1,145 @@
+"""Leo in PyBullet: the URDF generated from ``mpmlctl.leo.params``, foot fixed, motors as joint torques.
+
+Bullet integrates with its own semi-implicit Euler at 1.2 ms, 25 substeps per 0.03 s control step;
+the voltage motor model and friction are recomputed in Python before every substep (TORQUE_CONTROL),
+with the default velocity motors, link damping and joint damping switched off.
+"""
+
+from __future__ import annotations
+
+from typing import ClassVar
+
+import numpy as np
+import pybullet as pb
+from pydantic import BaseModel, ConfigDict, Field
+
+from mpmlctl.contracts import FloatArray, Observation, State
+from mpmlctl.errors import RunError
+from mpmlctl.leo import params, urdf
+from mpmlctl.leo.actuation import ScalarMotors, validate_action, validate_pose
+from mpmlctl.leo.friction import FrictionModel, NoFriction
+
+
+class BulletPlantConfig(BaseModel):
+    """The ``[plant]`` section for ``plugin = "pybullet"``."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    friction: FrictionModel = Field(
+        default_factory=NoFriction,
+        description='Joint friction: "none" (idealized), "coulomb" (0.2 V, realistic), "thermal", or a table.',
+    )
+    voltage_limit: float = Field(
+        params.VOLTAGE_LIMIT, gt=0.0, description="Applied voltages are clipped to +- this, V."
+    )
+    gui: bool = Field(False, description="Open the PyBullet GUI (needs a display) instead of DIRECT mode.")
+
+
+class BulletPlant:
+    """PyBullet simulation of Leo with the voltage motor model applied as joint torques."""
+
+    Config: ClassVar[type[BaseModel]] = BulletPlantConfig
+
+    def __init__(self, config: BulletPlantConfig) -> None:
+        self.config = config
+        self.dt = params.CONTROL_PERIOD
+        self.realtime = False
+        self.teleports = True
+        self._substep = params.SUBSTEP
+        self._motors = ScalarMotors(config.friction)
+        self._client = pb.connect(pb.GUI if config.gui else pb.DIRECT)
+        if self._client < 0:
+            raise RunError("pybullet: could not connect (GUI needs a display; set gui = false)")
+        cid = self._client
+        pb.setGravity(0.0, 0.0, -params.GRAVITY, physicsClientId=cid)
+        pb.setTimeStep(self._substep, physicsClientId=cid)
+        pb.setPhysicsEngineParameter(numSubSteps=0, physicsClientId=cid)
+        self._body = pb.loadURDF(
+            str(urdf.urdf_path()),
+            basePosition=urdf.BASE_POSITION,
+            useFixedBase=True,
+            flags=pb.URDF_USE_INERTIA_FROM_FILE,
+            physicsClientId=cid,
+        )
+        self._joints = list(range(pb.getNumJoints(self._body, physicsClientId=cid)))
+        if len(self._joints) != 4:
+            raise RunError(f"pybullet: the generated URDF has {len(self._joints)} joints, expected 4")
+        for link in [-1, *self._joints]:
+            pb.changeDynamics(
+                self._body, link, linearDamping=0.0, angularDamping=0.0, jointDamping=0.0, physicsClientId=cid
+            )
+        pb.setJointMotorControlArray(
+            self._body, self._joints, pb.VELOCITY_CONTROL, forces=[0.0] * 4, physicsClientId=cid
+        )
+        self._time = 0.0
+        self._closed = False
+        self.reset(params.SITTING)
+
+    @property
+    def body(self) -> int:
+        """PyBullet body id of the robot (for tests and the GUI)."""
+        return int(self._body)
+
+    @property
+    def client(self) -> int:
+        """PyBullet physics client id."""
+        return int(self._client)
+
+    def _read(self) -> tuple[list[float], list[float]]:
+        states = pb.getJointStates(self._body, self._joints, physicsClientId=self._client)
+        return [s[0] for s in states], [s[1] for s in states]
+
+    def _observation(self) -> Observation:
+        q, qdot = self._read()
+        return Observation(
+            q=np.array(q), qdot=np.array(qdot), temperature=float(self._motors.temperature[1]), time=self._time
+        )
+
+    def reset(self, q: FloatArray) -> Observation:
+        self._check_open()
+        pose = validate_pose(q)
+        for j in self._joints:
+            pb.resetJointState(self._body, j, float(pose[j]), 0.0, physicsClientId=self._client)
+        self._time = 0.0
+        return self._observation()
+
+    def step(self, u: FloatArray) -> Observation:
+        self._check_open()
+        volts = validate_action(u, self.config.voltage_limit).tolist()
+        body, joints, cid, h = self._body, self._joints, self._client, self._substep
+        torques = self._motors.torques
+        get_states, set_motors, step = pb.getJointStates, pb.setJointMotorControlArray, pb.stepSimulation
+        mode = pb.TORQUE_CONTROL
+        for _ in range(params.SUBSTEPS):
+            states = get_states(body, joints, physicsClientId=cid)
+            tau = torques([s[1] for s in states], volts, h)
+            set_motors(body, joints, mode, forces=tau, physicsClientId=cid)
+            step(physicsClientId=cid)
+        self._time += self.dt
+        return self._observation()
+
+    def snapshot(self) -> State:
+        """Motor temperatures (degC), which survive episode resets."""
+        return {"temperature": np.array(self._motors.temperature, dtype=float)}
+
+    def restore(self, state: State) -> None:
+        temperature = np.asarray(state.get("temperature", np.empty(0)), dtype=float)
+        if temperature.shape != (4,) or not np.all(np.isfinite(temperature)):
+            raise RunError(f"pybullet plant: snapshot needs 'temperature' of 4 finite values, got {temperature!r}")
+        if self._motors.thermal:
+            self._motors.temperature = [float(t) for t in temperature]
+
+    def _check_open(self) -> None:
+        if self._closed:
+            raise RunError("pybullet plant is closed; create a new plant")
+
+    def close(self) -> None:
+        if not self._closed:
+            self._closed = True
+            pb.disconnect(physicsClientId=self._client)
+
+    def __del__(self) -> None:
+        try:
+            self.close()
+        except Exception:  # noqa: BLE001 - interpreter shutdown may have torn pybullet down already
+            pass
