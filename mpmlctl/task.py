@@ -73,7 +73,9 @@ class TaskConfig(BaseModel):
         0.01, gt=0.0, description="At the low setpoint also require |CoM z velocity| below this, m/s."
     )
     episode_duration: float = Field(15.0, gt=0.0, description="Episode length, s (500 steps of 0.03 s).")
-    fall_pitch: float = Field(params.FALL_PITCH, gt=0.0, description="A fall when |torso pitch| exceeds this, rad.")
+    fall_pitch: float = Field(
+        params.FALL_PITCH, gt=0.0, description="A fall when |torso pitch| exceeds this, rad."
+    )
     failure_rate: float = Field(
         params.FAILURE_RATE, gt=0.0, description="A failure when any |joint rate| exceeds this, rad/s."
     )
@@ -81,7 +83,9 @@ class TaskConfig(BaseModel):
     randomize_starts: bool = Field(
         False, description="Perturb learning-episode start angles by U(-1, 1) x randomization_amplitude."
     )
-    randomization_amplitude: float = Field(0.01, ge=0.0, description="Amplitude of the start perturbation, rad.")
+    randomization_amplitude: float = Field(
+        0.01, ge=0.0, description="Amplitude of the start perturbation, rad."
+    )
 
 
 @dataclass(frozen=True, slots=True)
@@ -156,7 +160,7 @@ def is_failure(q: FloatArray, qdot: FloatArray, config: TaskConfig) -> bool:
 
 
 def constraint_violation(q: FloatArray) -> bool:
-    """Ankle, knee or hip outside its NMPC bounds, or the CoM x outside [heel, tip] (the arm is not checked)."""
+    """Ankle, knee or hip outside its NMPC bounds, or CoM x outside [heel, tip] (the arm is not checked)."""
     q = np.asarray(q, dtype=float)
     joints = slice(0, 3)
     outside = bool(np.any(q[joints] < params.Q_LOWER[joints]) or np.any(q[joints] > params.Q_UPPER[joints]))

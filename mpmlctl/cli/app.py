@@ -21,7 +21,8 @@ app = typer.Typer(
     pretty_exceptions_enable=False,
     add_completion=False,
 )
-console = Console()
+console = Console() if sys.stdout.isatty() else Console(width=160)
+"""Wide when piped, so that tables in logs and docs are not cut."""
 P = ParamSpec("P")
 R = TypeVar("R")
 

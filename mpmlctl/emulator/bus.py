@@ -15,7 +15,7 @@ import select
 import threading
 import time
 import tty
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from types import TracebackType
 
@@ -191,8 +191,9 @@ class Emulator:
                 info = ct.encode(ct.MODEL_NUMBER, servo.model_number) + bytes([servo.firmware])
                 replies.append((servo, servo.status_error, info))
         elif inst in (Instruction.READ, Instruction.WRITE, Instruction.REG_WRITE):
+            minimum = 4 if inst == Instruction.READ else 3
             for servo in self._targets(sid):
-                if len(p) < 4 if inst == Instruction.READ else len(p) < 3:
+                if len(p) < minimum:
                     replies.append((servo, ErrorCode.INSTRUCTION, b""))
                 elif inst == Instruction.READ:
                     error, data = servo.read(_word(p, 0), _word(p, 2))
@@ -260,7 +261,7 @@ class Emulator:
 def serve(specs: Sequence[ServoSpec], *, plant: Plant | None = None, link: Path | None = None,
           faults: FaultConfig | None = None, stop_event: threading.Event | None = None,
           supply_voltage: float = 12.0, initial_q: Sequence[float] = SITTING,
-          on_ready: object = None) -> Emulator:
+          on_ready: Callable[[str], None] | None = None) -> Emulator:
     """Run an emulated bus until ``stop_event`` is set or the port vanishes; returns the stopped emulator.
 
     ``on_ready`` (a callable taking the port path) is called once the port is open: the CLI prints it.
@@ -270,7 +271,7 @@ def serve(specs: Sequence[ServoSpec], *, plant: Plant | None = None, link: Path 
                         initial_q=initial_q)
     port = emulator.start()
     try:
-        if callable(on_ready):
+        if on_ready is not None:
             on_ready(port)
         emulator.wait(stop_event)
     finally:

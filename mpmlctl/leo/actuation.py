@@ -9,7 +9,7 @@ import numpy as np
 from mpmlctl.contracts import FloatArray
 from mpmlctl.errors import ActionError
 from mpmlctl.leo import params
-from mpmlctl.leo.friction import SCALAR, AnyFriction
+from mpmlctl.leo.friction import SCALAR, AnyFriction, CoulombFriction, ThermalFriction
 
 
 def validate_action(u: object, limit: float) -> FloatArray:
@@ -22,7 +22,8 @@ def validate_action(u: object, limit: float) -> FloatArray:
         raise ActionError(f"action must have shape (4,) (ankle, knee, hip, arm volts), got shape {a.shape}")
     if not np.all(np.isfinite(a)):
         raise ActionError(f"action must be finite, got {a.tolist()}; check the controller or learner output")
-    return np.clip(a, -limit, limit)
+    clipped: FloatArray = np.clip(a, -limit, limit)
+    return clipped
 
 
 def validate_pose(q: object) -> FloatArray:
@@ -32,7 +33,9 @@ def validate_pose(q: object) -> FloatArray:
     except (TypeError, ValueError) as exc:
         raise ActionError(f"reset pose must be 4 angles (rad), got {q!r}: {exc}") from None
     if a.shape != (4,) or not np.all(np.isfinite(a)):
-        raise ActionError(f"reset pose must be 4 finite angles (ankle, knee, hip, arm) in rad, got {a.tolist()}")
+        raise ActionError(
+            f"reset pose must be 4 finite angles (ankle, knee, hip, arm) in rad, got {a.tolist()}"
+        )
     return a
 
 
@@ -46,24 +49,25 @@ class ScalarMotors:
     def __init__(self, friction: AnyFriction) -> None:
         self.friction = friction
         self.thermal = friction.n_states == 4
-        self.temperature = [float(t) for t in friction.initial_state()] if self.thermal else [params.AMBIENT_TEMPERATURE] * 4
+        self.temperature = (
+            [float(t) for t in friction.initial_state()] if self.thermal else [params.AMBIENT_TEMPERATURE] * 4
+        )
 
     def torques(self, qdot: list[float], u: list[float], dt: float) -> list[float]:
         """Joint torques (Nm) for rates ``qdot`` and voltages ``u``; advances the temperatures by ``dt`` s."""
         friction = self.friction
-        kind = friction.kind
         k_tau = params.TORQUE_PER_VOLT
         k_emf = params.BACK_EMF
-        out = [0.0, 0.0, 0.0, 0.0]
-        for j in range(4):
-            w = qdot[j]
-            if kind == "none":
-                u_eff = u[j]
-            elif kind == "coulomb":
-                u_eff = u[j] - friction.voltage * math.tanh(friction.sharpness * w)  # type: ignore[union-attr]
-            else:
-                temp = self.temperature[j]
-                u_eff = u[j] - friction.loss(w, u[j], temp, SCALAR)
-                self.temperature[j] = temp + dt * float(friction.temperature_rate(w, u_eff, temp))
-            out[j] = k_tau * (u_eff - k_emf * w)
-        return out
+        if isinstance(friction, CoulombFriction):
+            kc, k = friction.voltage, friction.sharpness
+            return [k_tau * (u[j] - kc * math.tanh(k * qdot[j]) - k_emf * qdot[j]) for j in range(4)]
+        if isinstance(friction, ThermalFriction):
+            out = [0.0, 0.0, 0.0, 0.0]
+            temperature = self.temperature
+            for j in range(4):
+                w, temp = qdot[j], temperature[j]
+                u_eff = u[j] - float(friction.loss(w, u[j], temp, SCALAR))
+                temperature[j] = temp + dt * float(friction.temperature_rate(w, u_eff, temp))
+                out[j] = k_tau * (u_eff - k_emf * w)
+            return out
+        return [k_tau * (u[j] - k_emf * qdot[j]) for j in range(4)]

@@ -36,7 +36,7 @@ class TileDpgConfig(DpgCoreConfig):
     )
     use_temperature: bool = Field(
         False,
-        description="Put the observed knee temperature (degC) in the state; false: ambient_temperature instead.",
+        description="Put the observed knee temperature (degC) in the state; false: ambient_temperature.",
     )
     ambient_temperature: float = Field(
         params.AMBIENT_TEMPERATURE, description="Temperature input when use_temperature is false, degC."
@@ -49,7 +49,7 @@ class TileDpgConfig(DpgCoreConfig):
     )
     failure_reward: float | Literal["signal"] = Field(
         "signal",
-        description='Reward of a failing (absorbing) step, reward units; "signal": the learner\'s own signal.',
+        description='Reward of a failing (absorbing) step, reward units; "signal": the own reward signal.',
     )
 
 

@@ -19,6 +19,7 @@ with replacing eligibility traces e that decay by gamma lambda per step.
 from __future__ import annotations
 
 from collections import OrderedDict
+from dataclasses import dataclass
 
 import numpy as np
 import numpy.typing as npt
@@ -42,19 +43,28 @@ class DpgCoreConfig(BaseModel):
         0.01, gt=0, description="Advantage learning rate: active weights move by alpha delta (a - mu), 1/V^2."
     )
     beta_v: float = Field(
-        0.1, gt=0, description="Critic learning rate: traced weights move by beta_v delta e, dimensionless."
+        0.1, gt=0, description="Critic learning rate: traced weights move by beta_v delta e, 1."
     )
     beta_a: float = Field(
-        0.01, gt=0, description="Actor learning rate: active weights move by beta_a q(s), V^2 per reward unit."
+        0.01, gt=0, description="Actor learning rate: active weights move by beta_a q(s), V^2/reward."
     )
-    gamma: float = Field(0.97, ge=0, lt=1, description="Discount rate per control step (0.03 s), 1.")
+    gamma: float = Field(0.97, ge=0, lt=1, description="Discount rate per 0.03 s control step, 1.")
     trace_decay: float = Field(
-        0.65, ge=0, le=1, description="Trace decay lambda; traces decay by gamma lambda per step, dimensionless."
+        0.65, ge=0, le=1, description="Trace decay lambda; traces decay by gamma lambda per step, 1."
     )
     trace_cutoff: float = Field(
-        1e-4, gt=0, lt=1, description="Traces below this value (a fresh trace is 1) are dropped, dimensionless."
+        1e-4, gt=0, lt=1, description="Traces below this value (a fresh trace is 1) are dropped, 1."
     )
     tilings: int = Field(16, ge=1, le=256, description="Number of tilings (active tiles per input), count.")
+
+
+@dataclass(slots=True)
+class _Tiles:
+    """The active tiles of one input. ``slots`` is kept once every tile has one (slots never move)."""
+
+    keys: KeyArray
+    coords: IntArray
+    slots: SlotArray | None = None
 
 
 class DpgCore:
@@ -70,13 +80,13 @@ class DpgCore:
         self._weights = np.zeros((self.memory.capacity, 1 + 2 * actions))
         self._trace = np.zeros(self.memory.capacity)
         self._active: SlotArray = np.empty(0, dtype=np.intp)
-        self._cache: OrderedDict[bytes, tuple[KeyArray, IntArray]] = OrderedDict()
+        self._cache: OrderedDict[bytes, _Tiles] = OrderedDict()
         self._q = slice(1, 1 + actions)
         self._mu = slice(1 + actions, 1 + 2 * actions)
 
     # --- reading -------------------------------------------------------------------------------
 
-    def _tiles(self, x: FloatArray) -> tuple[KeyArray, IntArray]:
+    def _tiles(self, x: FloatArray) -> _Tiles:
         name = x.tobytes()
         hit = self._cache.get(name)
         if hit is None:
@@ -84,11 +94,28 @@ class DpgCore:
                 coords = self.coding.coordinates(x)
             except ValueError as exc:  # non-finite or wrongly shaped observation
                 raise ActionError(f"learner: {exc}") from exc
-            hit = (self.coding.keys(coords), coords)
+            hit = _Tiles(self.coding.keys(coords), coords)
             self._cache[name] = hit
             if len(self._cache) > _FEATURE_CACHE:
                 self._cache.popitem(last=False)
         return hit
+
+    def _find(self, x: FloatArray) -> SlotArray:
+        """Slots of the tiles of ``x``, 0 for untouched ones (read their weights as 0)."""
+        tiles = self._tiles(x)
+        if tiles.slots is not None:
+            return tiles.slots
+        slots = self.memory.find(tiles.keys, tiles.coords)
+        if slots.all():
+            tiles.slots = slots
+        return slots
+
+    def _insert(self, x: FloatArray) -> SlotArray:
+        """Slots of the tiles of ``x``, allocating the untouched ones."""
+        tiles = self._tiles(x)
+        if tiles.slots is None:
+            tiles.slots = self.memory.insert(tiles.keys, tiles.coords)
+        return tiles.slots
 
     def _read(self, slots: SlotArray) -> FloatArray:
         """Mean of the active weights of every output, shape (1 + 2 actions,)."""
@@ -100,11 +127,11 @@ class DpgCore:
 
     def policy(self, x: FloatArray) -> FloatArray:
         """The actor's action mu(x), clipped to the action limit."""
-        return self._clip(self._read(self.memory.find(*self._tiles(x)))[self._mu])
+        return self._clip(self._read(self._find(x))[self._mu])
 
     def values(self, x: FloatArray) -> tuple[float, FloatArray, FloatArray]:
         """(V(x), q(x), mu(x)): critic, advantage gradient and clipped actor at input ``x``."""
-        out = self._read(self.memory.find(*self._tiles(x)))
+        out = self._read(self._find(x))
         return float(out[0]), out[self._q], self._clip(out[self._mu])
 
     @property
@@ -127,7 +154,7 @@ class DpgCore:
     ) -> float:
         """One COPDAC-Q step on transition (x, a, r, x_next, a_next); returns the TD error."""
         cfg = self.config
-        slots = self.memory.insert(*self._tiles(x))
+        slots = self._insert(x)
         self._fit_capacity()
         # Read everything with the weights as they are before this update.
         here = self._read(slots)
@@ -135,7 +162,7 @@ class DpgCore:
         deviation = a - self._clip(here[self._mu])
         delta = r - (here[0] + float(q @ deviation))
         if not terminal:
-            there = self._read(self.memory.find(*self._tiles(x_next)))
+            there = self._read(self._find(x_next))
             deviation_next = a_next - self._clip(there[self._mu])
             delta += cfg.gamma * (there[0] + float(there[self._q] @ deviation_next))
         if not np.isfinite(delta):

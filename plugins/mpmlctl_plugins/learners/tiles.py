@@ -3,15 +3,16 @@
 This module needs numpy only, so that an exported policy can be evaluated on the robot's computer
 without the rest of the tool (see ``policy.py``).
 
-A tile is named by its integer coordinates in one tiling plus the tiling index. Its 64-bit key is a
-multiply-add hash of those integers followed by the splitmix64 finaliser (a bijection of 64-bit
-words). The memory maps keys to dense slots; every slot stores the full tile name, so two tiles
-whose keys collide are detected and the second one is placed at the next free key (linear probing)
-instead of silently sharing the first one's weights.
+A tile is named by its integer coordinates in one tiling plus the tiling index. Its 64-bit key is
+the multiply-add hash sum_i c_i m_i mod 2^64 of those integers with fixed random odd multipliers m_i.
+The memory maps keys to dense slots; every slot stores the full tile name, so two tiles whose keys
+collide are detected and the second one is placed at the next free key (linear probing) instead of
+silently sharing the first one's weights.
 """
 
 from __future__ import annotations
 
+import itertools
 from collections.abc import Sequence
 
 import numpy as np
@@ -25,6 +26,7 @@ SlotArray = npt.NDArray[np.intp]
 _MASK64 = (1 << 64) - 1
 _COORD_LIMIT = 2**30
 """Largest |tile coordinate|: coordinates are stored as int32."""
+_ZEROS = itertools.repeat(0)
 _EMPTY_COORD = np.iinfo(np.int32).min
 """Coordinate value of unused memory rows; never produced by a valid input (see _COORD_LIMIT)."""
 
@@ -44,13 +46,6 @@ def _splitmix64(seed: int, count: int) -> list[int]:
 def hash_multipliers(count: int) -> KeyArray:
     """Odd 64-bit multipliers of the multiply-add hash, one per tile coordinate (fixed seed)."""
     return np.array([m | 1 for m in _splitmix64(0x4C454F, count)], dtype=np.uint64)
-
-
-def mix64(z: KeyArray) -> KeyArray:
-    """splitmix64 finaliser applied element-wise (wrapping uint64 arithmetic)."""
-    z = (z ^ (z >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
-    z = (z ^ (z >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
-    return z ^ (z >> np.uint64(31))
 
 
 def asymmetric_offsets(tilings: int, dims: int) -> FloatArray:
@@ -82,6 +77,7 @@ class TileCoding:
         self.offsets = offsets.astype(np.float64)
         self.multipliers = multipliers.astype(np.uint64)
         self.key_mask = np.uint64(key_mask)
+        self._full_keys = key_mask == (1 << 64) - 1
         self.tilings = tilings
         self.dims = dims
         self._inverse = 1.0 / widths
@@ -89,7 +85,7 @@ class TileCoding:
 
     @classmethod
     def standard(cls, widths: Sequence[float], tilings: int = 16, key_bits: int = 64) -> TileCoding:
-        """Asymmetric offsets and the fixed hash; ``key_bits`` < 64 shrinks the key space (to force collisions)."""
+        """Asymmetric offsets, the fixed hash; ``key_bits`` < 64 shrinks the key space (forces collisions)."""
         if not 1 <= key_bits <= 64:
             raise ValueError(f"key_bits must be in [1, 64], got {key_bits}")
         dims = len(widths)
@@ -106,9 +102,9 @@ class TileCoding:
         return scaled.astype(np.int64)
 
     def keys(self, coords: IntArray) -> KeyArray:
-        """64-bit keys (masked to the key space) of tiles given by rows of ``coords``."""
-        mixed: KeyArray = mix64((coords.view(np.uint64) * self.multipliers).sum(axis=1, dtype=np.uint64))
-        return mixed & self.key_mask
+        """64-bit keys (masked to the key space) of tiles given by rows of ``coords`` (wrapping uint64)."""
+        keys: KeyArray = (coords.view(np.uint64) * self.multipliers).sum(axis=1, dtype=np.uint64)
+        return keys if self._full_keys else keys & self.key_mask
 
 
 class TileMemory:
@@ -142,12 +138,12 @@ class TileMemory:
 
     def find(self, keys: KeyArray, coords: IntArray) -> SlotArray:
         """Slots of the given tiles; 0 for tiles never touched. Does not allocate."""
-        get = self._slots.get
-        slots = np.array([get(k, 0) for k in keys.tolist()], dtype=np.intp)
-        settled = (self._coords[slots] == coords).all(axis=1) | (slots == 0)
-        if not settled.all():  # a key held by another tile: follow the probe sequence
-            for row in np.flatnonzero(~settled):
-                slots[row] = self._locate(int(keys[row]), coords[row])[0]
+        slots = np.fromiter(map(self._slots.get, keys.tolist(), _ZEROS), dtype=np.intp, count=len(keys))
+        same = (self._coords[slots] == coords).all(axis=1)
+        if not same.all():
+            for row in np.flatnonzero(~same):
+                if slots[row]:  # the key is held by another tile: follow the probe sequence
+                    slots[row] = self._locate(int(keys[row]), coords[row])[0]
         return slots
 
     def insert(self, keys: KeyArray, coords: IntArray) -> SlotArray:

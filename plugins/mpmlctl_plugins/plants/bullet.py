@@ -3,10 +3,20 @@
 Bullet integrates with its own semi-implicit Euler at 1.2 ms, 25 substeps per 0.03 s control step;
 the voltage motor model and friction are recomputed in Python before every substep (TORQUE_CONTROL),
 with the default velocity motors, link damping and joint damping switched off.
+
+Semi-implicit Euler is the leapfrog (Stormer-Verlet) scheme with Bullet's velocity living half a
+substep behind its positions. Read that way, the positions are second-order accurate provided that
+(1) velocity-dependent torques use the velocity at the positions' time, v + (v - v_prev) / 2;
+(2) the first substep after a reset is a half kick (torque averaged with the gravity torque at rest);
+(3) the first substep after a zero-order-hold jump averages the old and new voltage's torque; and
+(4) the reported rates are synchronised the same way as in (1). Without this, Bullet's first-order
+error against the RK4 model reaches 4e-3 rad in 0.3 s under random voltages; with it about 1e-4 rad.
+See ``docs/model.md``.
 """
 
 from __future__ import annotations
 
+import contextlib
 from typing import ClassVar
 
 import numpy as np
@@ -27,7 +37,7 @@ class BulletPlantConfig(BaseModel):
 
     friction: FrictionModel = Field(
         default_factory=NoFriction,
-        description='Joint friction: "none" (idealized), "coulomb" (0.2 V, realistic), "thermal", or a table.',
+        description='Joint friction: "none" (idealized), "coulomb" (0.2 V, realistic), "thermal", or a table',
     )
     voltage_limit: float = Field(
         params.VOLTAGE_LIMIT, gt=0.0, description="Applied voltages are clipped to +- this, V."
@@ -73,6 +83,9 @@ class BulletPlant:
         )
         self._time = 0.0
         self._closed = False
+        self._v_prev: list[float] | None = None
+        self._u_prev: list[float] | None = None
+        self._rest_torque = [0.0] * 4
         self.reset(params.SITTING)
 
     @property
@@ -90,9 +103,12 @@ class BulletPlant:
         return [s[0] for s in states], [s[1] for s in states]
 
     def _observation(self) -> Observation:
-        q, qdot = self._read()
+        q, v = self._read()
+        rates = np.array(v)
+        if self._v_prev is not None:
+            rates += 0.5 * (rates - np.array(self._v_prev))
         return Observation(
-            q=np.array(q), qdot=np.array(qdot), temperature=float(self._motors.temperature[1]), time=self._time
+            q=np.array(q), qdot=rates, temperature=float(self._motors.temperature[1]), time=self._time
         )
 
     def reset(self, q: FloatArray) -> Observation:
@@ -100,6 +116,13 @@ class BulletPlant:
         pose = validate_pose(q)
         for j in self._joints:
             pb.resetJointState(self._body, j, float(pose[j]), 0.0, physicsClientId=self._client)
+        self._rest_torque = list(
+            pb.calculateInverseDynamics(
+                self._body, pose.tolist(), [0.0] * 4, [0.0] * 4, physicsClientId=self._client
+            )
+        )
+        self._v_prev = None
+        self._u_prev = None
         self._time = 0.0
         return self._observation()
 
@@ -110,11 +133,28 @@ class BulletPlant:
         torques = self._motors.torques
         get_states, set_motors, step = pb.getJointStates, pb.setJointMotorControlArray, pb.stepSimulation
         mode = pb.TORQUE_CONTROL
-        for _ in range(params.SUBSTEPS):
+        v_prev, u_prev = self._v_prev, self._u_prev
+        for i in range(params.SUBSTEPS):
             states = get_states(body, joints, physicsClientId=cid)
-            tau = torques([s[1] for s in states], volts, h)
+            v = [s[1] for s in states]
+            if v_prev is not None:
+                v0, v1, v2, v3 = v
+                p0, p1, p2, p3 = v_prev
+                v_sync = [1.5 * v0 - 0.5 * p0, 1.5 * v1 - 0.5 * p1, 1.5 * v2 - 0.5 * p2, 1.5 * v3 - 0.5 * p3]
+            else:
+                v_sync = v
+            if i > 0:
+                tau = torques(v_sync, volts, h)
+            elif u_prev is None:  # half kick from rest
+                new = torques(v_sync, volts, h)
+                tau = [0.5 * (a + b) for a, b in zip(new, self._rest_torque, strict=True)]
+            else:  # the voltage jumps half-way through this leapfrog kick
+                old, new = torques(v_sync, u_prev, 0.5 * h), torques(v_sync, volts, 0.5 * h)
+                tau = [0.5 * (a + b) for a, b in zip(old, new, strict=True)]
             set_motors(body, joints, mode, forces=tau, physicsClientId=cid)
             step(physicsClientId=cid)
+            v_prev = v
+        self._v_prev, self._u_prev = v_prev, volts
         self._time += self.dt
         return self._observation()
 
@@ -125,7 +165,9 @@ class BulletPlant:
     def restore(self, state: State) -> None:
         temperature = np.asarray(state.get("temperature", np.empty(0)), dtype=float)
         if temperature.shape != (4,) or not np.all(np.isfinite(temperature)):
-            raise RunError(f"pybullet plant: snapshot needs 'temperature' of 4 finite values, got {temperature!r}")
+            raise RunError(
+                f"pybullet plant: snapshot needs 'temperature' of 4 finite values, got {temperature!r}"
+            )
         if self._motors.thermal:
             self._motors.temperature = [float(t) for t in temperature]
 
@@ -139,7 +181,5 @@ class BulletPlant:
             pb.disconnect(physicsClientId=self._client)
 
     def __del__(self) -> None:
-        try:
+        with contextlib.suppress(Exception):  # at interpreter shutdown pybullet may be gone already
             self.close()
-        except Exception:  # noqa: BLE001 - interpreter shutdown may have torn pybullet down already
-            pass

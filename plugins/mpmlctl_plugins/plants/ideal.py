@@ -27,7 +27,7 @@ class IdealPlantConfig(BaseModel):
 
     friction: FrictionModel = Field(
         default_factory=NoFriction,
-        description='Joint friction: "none" (idealized), "coulomb" (0.2 V, realistic), "thermal", or a table.',
+        description='Joint friction: "none" (idealized), "coulomb" (0.2 V, realistic), "thermal", or a table',
     )
     voltage_limit: float = Field(
         params.VOLTAGE_LIMIT, gt=0.0, description="Applied voltages are clipped to +- this, V."
@@ -61,7 +61,9 @@ class IdealPlant:
 
     def _observation(self) -> Observation:
         temperature = float(self._x[9]) if self._thermal else params.AMBIENT_TEMPERATURE
-        return Observation(q=self._x[:4].copy(), qdot=self._x[4:8].copy(), temperature=temperature, time=self._time)
+        return Observation(
+            q=self._x[:4].copy(), qdot=self._x[4:8].copy(), temperature=temperature, time=self._time
+        )
 
     def reset(self, q: FloatArray) -> Observation:
         self._x[:4] = validate_pose(q)
@@ -85,7 +87,9 @@ class IdealPlant:
     def restore(self, state: State) -> None:
         temperature = np.asarray(state.get("temperature", np.empty(0)), dtype=float)
         if temperature.shape != (4,) or not np.all(np.isfinite(temperature)):
-            raise RunError(f"ideal plant: snapshot needs 'temperature' of 4 finite values, got {temperature!r}")
+            raise RunError(
+                f"ideal plant: snapshot needs 'temperature' of 4 finite values, got {temperature!r}"
+            )
         if self._thermal:
             self._x[8:] = temperature
 

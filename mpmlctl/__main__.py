@@ -1,0 +1,3 @@
+from mpmlctl.cli import main
+
+main()

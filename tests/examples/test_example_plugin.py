@@ -1,0 +1,54 @@
+"""The example third-party plugin: installed as its own distribution, listed, and usable from a profile."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+EXAMPLE = Path(__file__).resolve().parents[2] / "docs" / "examples" / "mpmlctl-example-plugin"
+
+
+@pytest.fixture(scope="module")
+def installed(tmp_path_factory: pytest.TempPathFactory) -> dict[str, str]:
+    target = tmp_path_factory.mktemp("site")
+    subprocess.run(
+        [sys.executable, "-m", "pip", "install", "--quiet", "--no-deps",
+         "--target", str(target), str(EXAMPLE)],
+        check=True, capture_output=True,
+    )
+    env = dict(os.environ)
+    env["PYTHONPATH"] = os.pathsep.join([str(target), env.get("PYTHONPATH", "")])
+    return env
+
+
+def mpmlctl(env: dict[str, str], *args: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([sys.executable, "-m", "mpmlctl", *args], env=env, capture_output=True, text=True,
+                          check=False)
+
+
+def test_listed_with_its_own_distribution(installed: dict[str, str]) -> None:
+    result = mpmlctl(installed, "plugins", "--json")
+    assert result.returncode == 0, result.stderr
+    rows = {(r["group"], r["name"]): r for r in json.loads(result.stdout)}
+    pd = rows[("controllers", "pd")]
+    assert pd["distribution"] == "mpmlctl-example-plugin" and pd["status"] == "ok"
+
+
+def test_usable_from_a_profile(installed: dict[str, str]) -> None:
+    result = mpmlctl(installed, "eval", "--profile", str(EXAMPLE / "ideal-pd.toml"), "--json")
+    assert result.returncode == 0, result.stderr
+    (row,) = json.loads(result.stdout)["rows"]
+    assert row["method"] == "PD" and row["model"] == "idealized"
+    assert row["falls"] == 0
+
+
+def test_passes_the_conformance_check(installed: dict[str, str]) -> None:
+    code = ("from mpmlctl.conformance import check_controller; from mpmlctl.registry import load_plugin; "
+            "check_controller(load_plugin('controllers', 'pd'))")
+    result = subprocess.run([sys.executable, "-c", code], env=installed, capture_output=True, text=True, check=False)
+    assert result.returncode == 0, result.stderr

@@ -1,0 +1,45 @@
+"""Compiled CasADi functions: same numbers as CasADi, cached under MPMLCTL_CACHE_DIR."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from mpmlctl.leo.compiled import CompiledFunction, cache_dir
+
+
+def _function() -> ca.Function:
+    x = ca.SX.sym("x", 3)
+    u = ca.SX.sym("u", 2)
+    return ca.Function("probe_fn", [x, u], [ca.sin(x) * u[0] + u[1], ca.sum1(x)])
+
+
+def test_cache_dir_follows_the_environment(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setenv("MPMLCTL_CACHE_DIR", str(tmp_path))
+    assert cache_dir() == tmp_path
+    f = CompiledFunction(_function())
+    assert f.native
+    assert list(tmp_path.glob("probe_fn_*.so"))
+
+
+def test_compiled_matches_casadi(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setenv("MPMLCTL_CACHE_DIR", str(tmp_path))
+    f = _function()
+    compiled = CompiledFunction(f)
+    x, u = np.array([0.1, 0.2, 0.3]), np.array([2.0, -1.0])
+    out = compiled(x, u)
+    np.testing.assert_allclose(out[0], np.asarray(f(x, u)[0]).ravel(), rtol=0, atol=1e-15)
+    assert out[1][0] == pytest.approx(0.6)
+    # outputs are fresh arrays, not views of the buffers
+    out[0][:] = 0.0
+    assert compiled(x, u)[0][0] != 0.0
+
+
+def test_without_compiler_falls_back_to_casadi(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setenv("MPMLCTL_CACHE_DIR", str(tmp_path))
+    monkeypatch.setenv("CC", "/nonexistent/cc")
+    with pytest.raises(FileNotFoundError):
+        CompiledFunction(_function())

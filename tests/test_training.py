@@ -1,0 +1,144 @@
+"""Training runs: run folders, exact resume after SIGKILL, damaged checkpoints, refused resumes."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+import zipfile
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from mpmlctl.cli import app
+from mpmlctl.runs import load_checkpoint
+
+FAST = """description = "fast learner profile for tests"
+[plant]
+plugin = "ideal"
+friction = "coulomb"
+[learner]
+plugin = "dpg"
+[task]
+episode_duration = 0.9
+[training]
+test_every_episodes = 2
+checkpoint_every_episodes = 2
+"""
+STEPS = 600
+
+
+def train(runner: CliRunner, profile: Path, out: Path, *extra: str) -> Path:
+    result = runner.invoke(app, ["train", "--profile", str(profile), "--steps", str(STEPS), "--seed", "3",
+                                 "--out", str(out), *extra])
+    assert result.exit_code == 0, result.output
+    (run,) = (out / profile.stem).iterdir()
+    return run
+
+
+def final_state(run: Path) -> tuple[dict[str, np.ndarray], str]:
+    ckpt = load_checkpoint(run / "final")
+    return ckpt.arrays, (run / "metrics.csv").read_text()
+
+
+@pytest.fixture
+def fast_profile(write_profile: Callable[[str, str], Path]) -> Path:
+    return write_profile("fast", FAST)
+
+
+def test_run_folder_holds_profile_metrics_and_final_state(runner: CliRunner, fast_profile: Path, tmp_path: Path) -> None:
+    run = train(runner, fast_profile, tmp_path / "runs")
+    assert {"run.json", "profile.toml", "metrics.csv", "episodes.csv", "final", "checkpoints"} <= {
+        p.name for p in run.iterdir()}
+    metrics = (run / "metrics.csv").read_text().splitlines()
+    assert metrics[0].startswith("step,episode,pose,switches,squats,L_u,L_l,E_u,E_l")
+    assert len(metrics) > 2
+    for npz in run.rglob("*.npz"):
+        with zipfile.ZipFile(npz) as archive:  # every entry is a plain .npy, loadable without pickle
+            assert all(name.endswith(".npy") for name in archive.namelist())
+        np.load(npz, allow_pickle=False)
+
+
+def test_same_seed_same_run(runner: CliRunner, fast_profile: Path, tmp_path: Path) -> None:
+    a, metrics_a = final_state(train(runner, fast_profile, tmp_path / "a"))
+    b, metrics_b = final_state(train(runner, fast_profile, tmp_path / "b"))
+    assert metrics_a == metrics_b
+    assert a.keys() == b.keys() and all(np.array_equal(a[k], b[k]) for k in a)
+
+
+def test_sigkill_then_resume_matches_uninterrupted(runner: CliRunner, fast_profile: Path, tmp_path: Path) -> None:
+    reference, reference_metrics = final_state(train(runner, fast_profile, tmp_path / "ref"))
+    out = tmp_path / "killed"
+    cmd = [sys.executable, "-m", "mpmlctl", "train", "--profile", str(fast_profile), "--steps", str(STEPS),
+           "--seed", "3", "--out", str(out)]
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and proc.poll() is None:
+        if out.exists() and any(out.rglob("checkpoints/0*/meta.json")):
+            break
+        time.sleep(0.005)
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    (run,) = (out / fast_profile.stem).iterdir()
+    assert not (run / "final").exists(), "the run finished before it was killed"
+    result = runner.invoke(app, ["train", "--resume", str(run)])
+    assert result.exit_code == 0, result.output
+    resumed, resumed_metrics = final_state(run)
+    assert resumed_metrics == reference_metrics
+    assert resumed.keys() == reference.keys()
+    assert all(np.array_equal(resumed[k], reference[k]) for k in reference)
+
+
+def test_corrupted_checkpoint_is_rejected(runner: CliRunner, fast_profile: Path, tmp_path: Path) -> None:
+    run = train(runner, fast_profile, tmp_path / "runs")
+    newest = sorted((run / "checkpoints").iterdir())[-1]
+    blob = (newest / "state.npz").read_bytes()
+    (newest / "state.npz").write_bytes(blob[: len(blob) // 2])
+    result = runner.invoke(app, ["train", "--resume", str(run)])
+    assert result.exit_code == 2
+    assert "corrupted or truncated" in result.stderr and str(newest) in result.stderr
+
+
+def test_resume_of_another_profile_is_refused(runner: CliRunner, fast_profile: Path, tmp_path: Path) -> None:
+    run = train(runner, fast_profile, tmp_path / "runs")
+    result = runner.invoke(app, ["train", "--profile", "sim-mpml", "--resume", str(run)])
+    assert result.exit_code == 2
+    assert "is of profile 'fast', not 'sim-mpml'" in result.stderr
+
+
+def test_unwritable_output_is_detected_before_training(runner: CliRunner, fast_profile: Path, tmp_path: Path) -> None:
+    blocker = tmp_path / "a-file"
+    blocker.write_text("not a folder")
+    result = runner.invoke(app, ["train", "--profile", str(fast_profile), "--out", str(blocker / "runs")])
+    assert result.exit_code == 2 and "not writable" in result.stderr
+
+
+def test_full_output_folder_is_detected_before_training(runner: CliRunner, fast_profile: Path, tmp_path: Path,
+                                                        monkeypatch: pytest.MonkeyPatch) -> None:
+    import shutil
+
+    from mpmlctl import runs
+
+    usage = shutil.disk_usage(tmp_path)
+    monkeypatch.setattr(runs.shutil, "disk_usage", lambda _: usage._replace(free=1024))
+    result = runner.invoke(app, ["train", "--profile", str(fast_profile), "--out", str(tmp_path / "runs")])
+    assert result.exit_code == 2 and "MB free" in result.stderr
+    assert not (tmp_path / "runs").exists()
+
+
+def test_sigkill_during_checkpoint_write_leaves_previous_valid(fast_profile: Path, tmp_path: Path,
+                                                               runner: CliRunner) -> None:
+    run = train(runner, fast_profile, tmp_path / "runs")
+    newest = sorted((run / "checkpoints").iterdir())[-1]
+    staging = run / "checkpoints" / ".999999999.staging"  # what a kill mid-write leaves behind
+    staging.mkdir()
+    (staging / "state.npz").write_bytes(b"PK\x03\x04 half")
+    assert load_checkpoint(newest).steps == STEPS
+    result = runner.invoke(app, ["train", "--resume", str(run), "--steps", str(STEPS + 60)])
+    assert result.exit_code == 0, result.output
+    assert load_checkpoint(run / "final").steps == STEPS + 60
