@@ -142,3 +142,25 @@ def test_sigkill_during_checkpoint_write_leaves_previous_valid(fast_profile: Pat
     result = runner.invoke(app, ["train", "--resume", str(run), "--steps", str(STEPS + 60)])
     assert result.exit_code == 0, result.output
     assert load_checkpoint(run / "final").steps == STEPS + 60
+
+
+def test_ctrl_c_checkpoints_and_says_how_to_resume(runner: CliRunner, fast_profile: Path, tmp_path: Path) -> None:
+    reference, reference_metrics = final_state(train(runner, fast_profile, tmp_path / "ref"))
+    out = tmp_path / "interrupted"
+    cmd = [sys.executable, "-m", "mpmlctl", "train", "--profile", str(fast_profile), "--steps", str(STEPS),
+           "--seed", "3", "--out", str(out)]
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and not any(out.rglob("checkpoints/0*/meta.json")):
+        time.sleep(0.005)
+    proc.send_signal(signal.SIGINT)
+    _, stderr = proc.communicate(timeout=60)
+    assert proc.returncode == 130, stderr
+    (run,) = (out / fast_profile.stem).iterdir()
+    assert f"Resume with: mpmlctl train --resume {run}" in stderr
+    assert "Traceback" not in stderr
+    result = runner.invoke(app, ["train", "--resume", str(run)])
+    assert result.exit_code == 0, result.output
+    resumed, resumed_metrics = final_state(run)
+    assert resumed_metrics == reference_metrics
+    assert all(np.array_equal(resumed[k], reference[k]) for k in reference)

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
 from mpmlctl.bench import BenchContext, Figure, benchmark
@@ -15,19 +17,21 @@ PREFILLED_TILES = 100_000
 
 def _trajectory(rng: np.random.Generator, steps: int, start: int) -> list[Observation]:
     """A squat-like path through state space with small noise (revisits tiles as a run does)."""
+    dt = params.CONTROL_PERIOD
     k = np.arange(start, start + steps)[:, None]
     phase = 0.02 * k + np.arange(4)
     q = params.STANDING + 0.3 * np.sin(phase) + 0.02 * rng.standard_normal((steps, 4))
     qdot = 2.0 * np.cos(phase) + 0.2 * rng.standard_normal((steps, 4))
     return [
-        Observation(q=q[i], qdot=qdot[i], temperature=params.AMBIENT_TEMPERATURE, time=params.CONTROL_PERIOD * i)
+        Observation(q=q[i], qdot=qdot[i], temperature=params.AMBIENT_TEMPERATURE, time=dt * i)
         for i in range(steps)
     ]
 
 
 @benchmark("learner.mpml")
 def bench_mpml(ctx: BenchContext) -> list[Figure]:
-    learner = load_plugin("learners", "mpml")(load_plugin("learners", "mpml").Config())
+    cls: Any = load_plugin("learners", "mpml")
+    learner = cls(cls.Config())
     rng = np.random.default_rng(0)
     zero = np.zeros(4)
     # Touch ~10^5 tiles first: updates at scattered states (16 new tiles each).

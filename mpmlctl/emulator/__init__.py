@@ -10,5 +10,14 @@ from mpmlctl.emulator.faults import FaultConfig, FaultInjector
 from mpmlctl.emulator.physics import SITTING, Physics, pybullet_plant
 from mpmlctl.emulator.servo import Servo, ServoSpec
 
-__all__ = ["SITTING", "Emulator", "FaultConfig", "FaultInjector", "Physics", "Servo", "ServoSpec", "pybullet_plant",
-           "serve"]
+__all__ = [
+    "SITTING",
+    "Emulator",
+    "FaultConfig",
+    "FaultInjector",
+    "Physics",
+    "Servo",
+    "ServoSpec",
+    "pybullet_plant",
+    "serve",
+]

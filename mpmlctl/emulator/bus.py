@@ -37,14 +37,23 @@ def _word(params: bytes, index: int) -> int:
 class Emulator:
     """Servos on a pty; use as a context manager or ``start()``/``stop()``."""
 
-    def __init__(self, specs: Sequence[ServoSpec], *, plant: Plant | None = None, link: Path | None = None,
-                 faults: FaultConfig | FaultInjector | None = None, supply_voltage: float = 12.0,
-                 initial_q: Sequence[float] = SITTING) -> None:
+    def __init__(
+        self,
+        specs: Sequence[ServoSpec],
+        *,
+        plant: Plant | None = None,
+        link: Path | None = None,
+        faults: FaultConfig | FaultInjector | None = None,
+        supply_voltage: float = 12.0,
+        initial_q: Sequence[float] = SITTING,
+    ) -> None:
         ids = [s.servo_id for s in specs]
         if len(set(ids)) != len(ids):
             raise ConfigError(f"emulated servo IDs must be unique, got {ids}")
         self.specs = list(specs)
-        self.servos = {s.servo_id: Servo(s.servo_id, s.model_number, supply_voltage=supply_voltage) for s in specs}
+        self.servos = {
+            s.servo_id: Servo(s.servo_id, s.model_number, supply_voltage=supply_voltage) for s in specs
+        }
         self.faults = faults if isinstance(faults, FaultInjector) else FaultInjector(faults)
         self.link = link
         self.lock = threading.Lock()
@@ -75,7 +84,10 @@ class Emulator:
         self._threads = [threading.Thread(target=self._serve, name="dxl-emulator-bus", daemon=True)]
         if self.physics is not None:
             self._threads.append(
-                threading.Thread(target=self.physics.run, args=(self._stop,), name="dxl-emulator-physics", daemon=True))
+                threading.Thread(
+                    target=self.physics.run, args=(self._stop,), name="dxl-emulator-physics", daemon=True
+                )
+            )
         for thread in self._threads:
             thread.start()
         return self.port
@@ -90,8 +102,9 @@ class Emulator:
         self.start()
         return self
 
-    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
-                 tb: TracebackType | None) -> None:
+    def __exit__(
+        self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
+    ) -> None:
         self.stop()
 
     @property
@@ -210,30 +223,30 @@ class Emulator:
         elif inst == Instruction.SYNC_READ and broadcast and len(p) >= 4:
             address, length = _word(p, 0), _word(p, 2)
             for servo_id in p[4:]:
-                servo = self._by_id(servo_id)
-                if servo is not None:
-                    error, data = servo.read(address, length)
-                    replies.append((servo, error, data))
+                target = self._by_id(servo_id)
+                if target is not None:
+                    error, data = target.read(address, length)
+                    replies.append((target, error, data))
         elif inst == Instruction.SYNC_WRITE and broadcast and len(p) >= 4:
             address, length = _word(p, 0), _word(p, 2)
             chunk = 1 + length
             for start in range(4, len(p) - chunk + 1, chunk):
-                servo = self._by_id(p[start])
-                if servo is not None:
-                    servo.write(address, p[start + 1 : start + chunk])
+                target = self._by_id(p[start])
+                if target is not None:
+                    target.write(address, p[start + 1 : start + chunk])
         elif inst == Instruction.BULK_READ and broadcast:
             for start in range(0, len(p) - 4, 5):
-                servo = self._by_id(p[start])
-                if servo is not None:
-                    error, data = servo.read(_word(p, start + 1), _word(p, start + 3))
-                    replies.append((servo, error, data))
+                target = self._by_id(p[start])
+                if target is not None:
+                    error, data = target.read(_word(p, start + 1), _word(p, start + 3))
+                    replies.append((target, error, data))
         elif inst == Instruction.BULK_WRITE and broadcast:
             start = 0
             while start + 5 <= len(p):
                 length = _word(p, start + 3)
-                servo = self._by_id(p[start])
-                if servo is not None:
-                    servo.write(_word(p, start + 1), p[start + 5 : start + 5 + length])
+                target = self._by_id(p[start])
+                if target is not None:
+                    target.write(_word(p, start + 1), p[start + 5 : start + 5 + length])
                 start += 5 + length
         elif inst == Instruction.REBOOT:
             for servo in self._targets(sid):
@@ -258,17 +271,25 @@ class Emulator:
         return [build_status(s.servo_id, error, data) for s, error, data in replies if self._answers(s, inst)]
 
 
-def serve(specs: Sequence[ServoSpec], *, plant: Plant | None = None, link: Path | None = None,
-          faults: FaultConfig | None = None, stop_event: threading.Event | None = None,
-          supply_voltage: float = 12.0, initial_q: Sequence[float] = SITTING,
-          on_ready: Callable[[str], None] | None = None) -> Emulator:
+def serve(
+    specs: Sequence[ServoSpec],
+    *,
+    plant: Plant | None = None,
+    link: Path | None = None,
+    faults: FaultConfig | None = None,
+    stop_event: threading.Event | None = None,
+    supply_voltage: float = 12.0,
+    initial_q: Sequence[float] = SITTING,
+    on_ready: Callable[[str], None] | None = None,
+) -> Emulator:
     """Run an emulated bus until ``stop_event`` is set or the port vanishes; returns the stopped emulator.
 
     ``on_ready`` (a callable taking the port path) is called once the port is open: the CLI prints it.
-    Works in a thread (pass a ``stop_event``) or as the body of a process (stop it with a signal that sets it).
+    Works in a thread (pass a ``stop_event``) or as a process body (a signal handler sets the event).
     """
-    emulator = Emulator(specs, plant=plant, link=link, faults=faults, supply_voltage=supply_voltage,
-                        initial_q=initial_q)
+    emulator = Emulator(
+        specs, plant=plant, link=link, faults=faults, supply_voltage=supply_voltage, initial_q=initial_q
+    )
     port = emulator.start()
     try:
         if on_ready is not None:

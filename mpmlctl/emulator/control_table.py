@@ -141,7 +141,16 @@ class OperatingMode(IntEnum):
 
 VALID_OPERATING_MODES = frozenset(int(m) for m in OperatingMode)
 
-BAUD_RATES = {0: 9600, 1: 57600, 2: 115200, 3: 1_000_000, 4: 2_000_000, 5: 3_000_000, 6: 4_000_000, 7: 4_500_000}
+BAUD_RATES = {
+    0: 9600,
+    1: 57600,
+    2: 115200,
+    3: 1_000_000,
+    4: 2_000_000,
+    5: 3_000_000,
+    6: 4_000_000,
+    7: 4_500_000,
+}
 """Baud Rate (8) register value -> bit/s."""
 
 

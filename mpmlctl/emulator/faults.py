@@ -14,14 +14,23 @@ class FaultConfig(BaseModel):
     model_config = ConfigDict(frozen=True, extra="forbid")
 
     corrupt_probability: float = Field(
-        0.0, ge=0.0, le=1.0, description="Probability that a status packet gets one byte flipped (per packet).")
+        0.0,
+        ge=0.0,
+        le=1.0,
+        description="Probability that a status packet gets one byte flipped (per packet).",
+    )
     drop_probability: float = Field(
-        0.0, ge=0.0, le=1.0, description="Probability that a status packet is not sent at all (per packet).")
+        0.0, ge=0.0, le=1.0, description="Probability that a status packet is not sent at all (per packet)."
+    )
     latency_ms: float = Field(0.0, ge=0.0, le=1000.0, description="Extra delay before each reply, ms.")
     mute_after_s: float | None = Field(
-        None, gt=0.0, description="Stop answering (port stays open) this many seconds after the start, s.")
+        None, gt=0.0, description="Stop answering (port stays open) this many seconds after the start, s."
+    )
     vanish_after_s: float | None = Field(
-        None, gt=0.0, description="Close the pty master (the port disappears) this many seconds after the start, s.")
+        None,
+        gt=0.0,
+        description="Close the pty master (the port disappears) this many seconds after the start, s.",
+    )
     seed: int = Field(0, description="Seed of the fault generator (faults are reproducible per seed).")
 
 

@@ -32,7 +32,7 @@ SITTING = (1.0586571916803691, -2.1266836153365212, 1.2680264236561250, -0.26)
 
 
 def pybullet_plant(options: Mapping[str, Any] | None = None) -> Plant:
-    """The ``pybullet`` plant plugin built from ``options`` (keys of its Config), found through the registry."""
+    """The ``pybullet`` plant plugin built from ``options`` (keys of its Config), loaded by the registry."""
     registry = importlib.import_module("mpmlctl.registry")
     cls = registry.load_plugin("plants", "pybullet")
     plant: Plant = cls(cls.Config(**dict(options or {})))
@@ -40,10 +40,16 @@ def pybullet_plant(options: Mapping[str, Any] | None = None) -> Plant:
 
 
 class Physics:
-    """Couples servos to a plant. ``tick()`` advances one plant period; ``run()`` does it on the wall clock."""
+    """Couples servos to a plant: ``tick()`` advances one plant period, ``run()`` ticks on the wall clock."""
 
-    def __init__(self, plant: Plant, servos: Mapping[int, Servo], specs: Sequence[ServoSpec],
-                 lock: threading.Lock, initial_q: Sequence[float] = SITTING) -> None:
+    def __init__(
+        self,
+        plant: Plant,
+        servos: Mapping[int, Servo],
+        specs: Sequence[ServoSpec],
+        lock: threading.Lock,
+        initial_q: Sequence[float] = SITTING,
+    ) -> None:
         joints = {spec.joint for spec in specs}
         if not joints <= set(range(N_JOINTS)):
             raise ConfigError(f"servo joints must be in 0..3 (ankle, knee, hip, arm), got {sorted(joints)}")
@@ -87,8 +93,12 @@ class Physics:
         for spec in self.specs:
             servo = self.servos[spec.servo_id]
             j = spec.joint
-            servo.sense(angle=spec.direction * obs.q[j] + spec.zero_offset, rate=spec.direction * obs.qdot[j],
-                        current=spec.direction * current[j], temperature=obs.temperature)
+            servo.sense(
+                angle=spec.direction * obs.q[j] + spec.zero_offset,
+                rate=spec.direction * obs.qdot[j],
+                current=spec.direction * current[j],
+                temperature=obs.temperature,
+            )
 
     def run(self, stop: threading.Event) -> None:
         """Tick every plant period until ``stop`` is set; a late tick re-anchors the schedule."""

@@ -31,8 +31,13 @@ class _Write:
 class Servo:
     """The control table of one servo plus its watchdog timer. Not thread-safe: the bus holds a lock."""
 
-    def __init__(self, servo_id: int, model_number: int = ct.MODEL_XM430_W210, firmware: int = 45,
-                 supply_voltage: float = 12.0) -> None:
+    def __init__(
+        self,
+        servo_id: int,
+        model_number: int = ct.MODEL_XM430_W210,
+        firmware: int = 45,
+        supply_voltage: float = 12.0,
+    ) -> None:
         self.model_number = model_number
         self.firmware = firmware
         self.supply_voltage = supply_voltage
@@ -48,8 +53,11 @@ class Servo:
 
     def set(self, field: ct.Field, value: int) -> None:
         """Firmware-side write (no access rules)."""
-        lo, hi = (-(2 ** (8 * field.size - 1)), 2 ** (8 * field.size - 1) - 1) if field.signed else (
-            0, 2 ** (8 * field.size) - 1)
+        lo, hi = (
+            (-(2 ** (8 * field.size - 1)), 2 ** (8 * field.size - 1) - 1)
+            if field.signed
+            else (0, 2 ** (8 * field.size) - 1)
+        )
         self.memory[field.address : field.address + field.size] = ct.encode(field, min(max(value, lo), hi))
 
     @property
@@ -165,12 +173,21 @@ class Servo:
     def tick(self, now: float) -> None:
         """Run the firmware's timers: Bus Watchdog and the temperature shutdown."""
         watchdog = self.get(ct.BUS_WATCHDOG)
-        if self.torque_enabled and watchdog > 0 and now - self._last_instruction > watchdog * ct.WATCHDOG_PERIOD_S:
+        if (
+            self.torque_enabled
+            and watchdog > 0
+            and now - self._last_instruction > watchdog * ct.WATCHDOG_PERIOD_S
+        ):
             self.set(ct.BUS_WATCHDOG, -1)
             self.set(ct.GOAL_PWM, 0)
         temperature = self.get(ct.PRESENT_TEMPERATURE)
-        if temperature > self.get(ct.TEMPERATURE_LIMIT) and self.get(ct.SHUTDOWN) & ct.HardwareErrorBit.OVERHEATING:
-            self.set(ct.HARDWARE_ERROR_STATUS, self.get(ct.HARDWARE_ERROR_STATUS) | ct.HardwareErrorBit.OVERHEATING)
+        if (
+            temperature > self.get(ct.TEMPERATURE_LIMIT)
+            and self.get(ct.SHUTDOWN) & ct.HardwareErrorBit.OVERHEATING
+        ):
+            self.set(
+                ct.HARDWARE_ERROR_STATUS, self.get(ct.HARDWARE_ERROR_STATUS) | ct.HardwareErrorBit.OVERHEATING
+            )
             self.set(ct.TORQUE_ENABLE, 0)
         self.set(ct.BY_NAME["realtime_tick"], int(now * 1000.0) % 32768)
 

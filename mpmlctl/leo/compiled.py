@@ -44,7 +44,8 @@ def _generate(f: ca.Function, directory: Path) -> str:
 
 def build_library(f: ca.Function) -> Path | None:
     """Generate and compile ``f``; return the cached shared library, or None without a C compiler."""
-    compiler = os.environ.get("CC") or shutil.which("gcc") or shutil.which("cc")
+    wanted = os.environ.get("CC")
+    compiler = shutil.which(wanted) if wanted else shutil.which("gcc") or shutil.which("cc")
     if compiler is None:
         return None
     root = cache_dir()

@@ -12,6 +12,7 @@ which keeps the right-hand side small (DESIGN.md section 4, expression swell).
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable, Sequence
 from typing import Any
 
@@ -144,6 +145,11 @@ def leo_rhs(friction: AnyFriction | None = None) -> ca.Function:
     return ca.Function("leo_rhs", [x, u], [_rhs_expr(x, u, friction)], ["x", "u"], ["xdot"])
 
 
+@functools.lru_cache(maxsize=16)
+def _cached_rhs(friction: AnyFriction) -> ca.Function:
+    return leo_rhs(friction)
+
+
 def accelerations(
     q: FloatArray,
     qdot: FloatArray,
@@ -157,7 +163,7 @@ def accelerations(
         [temperature if temperature is not None else friction.initial_state()] if friction.n_states else []
     )
     x = np.concatenate([np.asarray(p, dtype=float) for p in parts])
-    xdot = np.asarray(leo_rhs(friction)(x, np.asarray(u, dtype=float))).ravel()
+    xdot = np.asarray(_cached_rhs(friction)(x, np.asarray(u, dtype=float))).ravel()
     return xdot[4:8]
 
 
@@ -167,8 +173,7 @@ def mass_matrix(q: Expr) -> Expr:
     Works on CasADi symbols; for numpy input it returns a (4, 4) array.
     """
     if not isinstance(q, ca.SX | ca.MX):
-        qs = ca.SX.sym("q", 4)
-        return np.asarray(ca.Function("M", [qs], [mass_matrix(qs)])(np.asarray(q, dtype=float)))
+        return np.asarray(_mass_matrix_function()(np.asarray(q, dtype=float)))
     ch = kin.chain(q)
     M: Any = ca.SX.zeros(4, 4) if isinstance(q, ca.SX) else ca.MX.zeros(4, 4)
     for i, body in enumerate(params.MOVING_BODIES):
@@ -176,6 +181,12 @@ def mass_matrix(q: Expr) -> Expr:
         Jw: Any = ca.jacobian(ch.pitch[i], q)
         M = M + body.mass * (Jv.T @ Jv) + body.iyy * (Jw.T @ Jw)
     return M
+
+
+@functools.cache
+def _mass_matrix_function() -> ca.Function:
+    q = ca.SX.sym("q", 4)
+    return ca.Function("mass_matrix", [q], [mass_matrix(q)])
 
 
 def kinetic_energy(q: Expr, qdot: Expr) -> Expr:

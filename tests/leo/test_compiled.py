@@ -41,5 +41,8 @@ def test_compiled_matches_casadi(tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 def test_without_compiler_falls_back_to_casadi(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setenv("MPMLCTL_CACHE_DIR", str(tmp_path))
     monkeypatch.setenv("CC", "/nonexistent/cc")
-    with pytest.raises(FileNotFoundError):
-        CompiledFunction(_function())
+    compiled = CompiledFunction(_function())
+    assert not compiled.native
+    assert not list(tmp_path.glob("*.so"))
+    x, u = np.array([0.1, 0.2, 0.3]), np.array([2.0, -1.0])
+    np.testing.assert_allclose(compiled(x, u)[0], 2.0 * np.sin(x) - 1.0, rtol=0, atol=1e-15)

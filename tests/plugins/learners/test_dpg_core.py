@@ -4,10 +4,10 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-
-from mpmlctl.errors import ActionError, RunError
 from mpmlctl_plugins.learners.dpg_core import DpgCore, DpgCoreConfig
 from mpmlctl_plugins.learners.tiles import TileCoding
+
+from mpmlctl.errors import ActionError, RunError
 
 WIDTHS = [0.28] * 4 + [10.0] * 4 + [10.0, 0.01]
 LIMIT = 10.7745
@@ -44,7 +44,7 @@ def test_three_updates_by_hand() -> None:
     # Step 1, all weights 0: delta = r1; actor unchanged (q = 0); w += alpha r1 a1; v += beta_v r1.
     assert core.update(s, a1, r1, s_next, a2, terminal=False) == pytest.approx(r1, abs=1e-15)
     v, q, mu = core.values(s)
-    assert v == pytest.approx(BETA_V * r1, rel=1e-12)  # the mean of 16 weights that each moved by the full step
+    assert v == pytest.approx(BETA_V * r1, rel=1e-12)  # mean of 16 weights, each moved by the full step
     np.testing.assert_allclose(q, ALPHA * r1 * a1, rtol=1e-12)
     assert not mu.any()
     assert core.values(s_next)[0] == 0.0
@@ -150,7 +150,8 @@ def test_snapshot_restore_is_exact_and_validated() -> None:
     for k in range(5):
         assert twin.values(state(k))[0] == core.values(state(k))[0]
     a, b = rng.normal(size=4), rng.normal(size=4)
-    assert twin.update(state(2), a, -0.5, state(3), b, False) == core.update(state(2), a, -0.5, state(3), b, False)
+    delta = core.update(state(2), a, -0.5, state(3), b, False)
+    assert twin.update(state(2), a, -0.5, state(3), b, False) == delta
     for name, value in core.snapshot().items():
         assert np.array_equal(twin.snapshot()[name], value), name
 

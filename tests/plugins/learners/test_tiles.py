@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-
 from mpmlctl_plugins.learners.tiles import TileCoding, TileMemory, asymmetric_offsets
 
 WIDTHS = [0.28] * 4 + [10.0] * 4 + [10.0, 0.01]

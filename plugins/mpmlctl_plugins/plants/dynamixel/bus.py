@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import contextlib
 import logging
+import select
 import time
 from collections.abc import Callable, Mapping, Sequence
 from typing import Any
@@ -23,6 +24,7 @@ from mpmlctl_plugins.plants.dynamixel import control_table as ct
 
 log = logging.getLogger(__name__)
 
+POLL_S = 0.0005
 COUNTERS = ("retries", "corrupt_packets", "dropped_replies", "port_errors", "tx_failures")
 
 ERROR_NAMES: dict[int, str] = {
@@ -40,12 +42,17 @@ class BusError(HardwareError):
     """A transaction failed after all its retries (no reply, corrupt replies, or a lost port)."""
 
 
-class ServoRefused(HardwareError):
+class ServoRefusedError(HardwareError):
     """A servo answered with an error status."""
 
 
 class _Port(sdk.PortHandler):  # type: ignore[misc]
-    """PortHandler whose reply timeout uses the adapter's real latency timer instead of the SDK's 16 ms."""
+    """PortHandler with the adapter's real latency timer in its reply timeout, and no busy waiting.
+
+    The SDK polls a non-blocking port in a tight loop while it waits for a reply, which burns a core
+    (the NMPC's) and, in one process with the emulator, starves it of the GIL. An empty read here
+    waits up to 0.5 ms for the port to become readable instead.
+    """
 
     def __init__(self, port_name: str, latency_timer_ms: float) -> None:
         super().__init__(port_name)
@@ -54,6 +61,12 @@ class _Port(sdk.PortHandler):  # type: ignore[misc]
     def setPacketTimeout(self, packet_length: int) -> None:  # noqa: N802 (SDK name)
         self.packet_start_time = self.getCurrentTime()
         self.packet_timeout = self.tx_time_per_byte * packet_length + 2.0 * self.latency_timer_ms + 2.0
+
+    def readPort(self, length: int) -> bytes:  # noqa: N802 (SDK name)
+        data: bytes = self.ser.read(length)
+        if not data:
+            select.select([self.ser.fileno()], [], [], POLL_S)
+        return data
 
 
 class ServoBus:
@@ -76,7 +89,8 @@ class ServoBus:
             ok = self._port.openPort() and self._port.setBaudRate(self.baudrate)
         except (OSError, serial.SerialException) as exc:
             raise HardwareError(
-                f"cannot open servo port {self.port_name}: {exc}; check the cable, the path (--set plant.port=...) "
+                f"cannot open servo port {self.port_name}: {exc}; check the cable, the path "
+                "(--set plant.port=...) "
                 "and that your user may use it (group 'dialout')"
             ) from exc
         if not ok:
@@ -132,7 +146,7 @@ class ServoBus:
         code = error & 0x7F
         if code:
             name = ERROR_NAMES.get(code, f"error {code}")
-            raise ServoRefused(f"servo {servo_id} refused {what}: {name}")
+            raise ServoRefusedError(f"servo {servo_id} refused {what}: {name}")
 
     # ---- transactions
     def ping(self, servo_id: int) -> int | None:
@@ -162,7 +176,7 @@ class ServoBus:
     def read(
         self, servo_id: int, address: int, length: int, give_up_at: float | None = None
     ) -> tuple[bytes, int]:
-        """(data, error byte) of a Read; retried on lost/corrupt replies; ServoRefused on an error status."""
+        """(data, error byte) of a Read, retried on lost or corrupt replies; ServoRefusedError on an error."""
         for attempt in range(1 + self.retries):
             if attempt:
                 if give_up_at is not None and time.monotonic() > give_up_at:

@@ -25,7 +25,7 @@ SERVO_JOINT = {
 }
 BAUD_RATES = (57600, 115200, 1_000_000, 2_000_000, 3_000_000, 4_000_000)
 
-# FACTS section 4 NMPC bounds, widened by 0.10 rad: the NMPC may touch its bounds, hardware must not stop there.
+# FACTS section 4 NMPC bounds widened by 0.10 rad: the NMPC may touch its bounds, hardware must not stop.
 MARGIN = 0.10
 Q_MIN: Quad = (-1.57 - MARGIN, -2.53 - MARGIN, -0.61 - MARGIN, -3.00 - MARGIN)
 Q_MAX: Quad = (1.45 + MARGIN, -0.02 + MARGIN, 2.53 + MARGIN, 0.36 + MARGIN)
@@ -87,7 +87,7 @@ class DynamixelConfig(_Frozen):
         4.0,
         gt=0.0,
         le=32.0,
-        description="USB adapter latency timer assumed for reply timeouts, ms (set the adapter to 1 ms or this value).",
+        description="USB adapter latency timer assumed in reply timeouts, ms (set the adapter to <= this).",
     )
     servos: Servos = Field(Servos(), description="IDs, directions and zero offsets of the seven servos.")
     model_number: int = Field(
@@ -128,7 +128,7 @@ class DynamixelConfig(_Frozen):
     )
     shoulder: Literal["learned", "pd"] = Field(
         "pd",
-        description="'learned': u[3] drives the shoulder; 'pd': a PD controller holds shoulder_target (paper).",
+        description="'learned': u[3] drives the shoulder; 'pd': a PD holds shoulder_target (paper).",
     )
     shoulder_target: float = Field(
         -0.26, description="Shoulder set angle in 'pd' mode, rad (arm along the torso)."
@@ -154,10 +154,17 @@ class DynamixelConfig(_Frozen):
         "drive",
         description="'drive': a joint PID drives to the start pose; 'prompt': an operator places the robot.",
     )
-    reset_kp: float = Field(15.0, ge=0.0, description="Reset PID proportional gain, V/rad.")
-    reset_ki: float = Field(20.0, ge=0.0, description="Reset PID integral gain (holds against gravity), V/(rad s).")
-    reset_kd: float = Field(0.3, ge=0.0, description="Reset PID derivative gain, V s/rad.")
-    reset_voltage: float = Field(5.0, gt=0.0, description="Voltage limit while driving to the start pose, V.")
+    reset_kp: float = Field(30.0, ge=0.0, description="Reset PID proportional gain, V/rad.")
+    reset_ki: float = Field(
+        40.0, ge=0.0, description="Reset PID integral gain (holds against gravity), V/(rad s)."
+    )
+    reset_kd: float = Field(0.5, ge=0.0, description="Reset PID derivative gain, V s/rad.")
+    reset_voltage: float = Field(8.0, gt=0.0, description="Voltage limit while driving to the start pose, V.")
+    reset_ramp_s: float = Field(
+        2.0,
+        ge=0.0,
+        description="The PID's set point moves from the current pose to the start pose in this time, s.",
+    )
     reset_tolerance: float = Field(
         0.05, gt=0.0, description="Start pose reached when every |q - q0| is below this, rad."
     )

@@ -30,7 +30,10 @@ class ServoInfo:
 
 def _info(bus: ServoBus, servo_id: int, model: int, firmware: int) -> ServoInfo:
     return ServoInfo(
-        id=servo_id, model_number=model, model=ct.MODEL_NAMES.get(model, f"model {model}"), firmware=firmware,
+        id=servo_id,
+        model_number=model,
+        model=ct.MODEL_NAMES.get(model, f"model {model}"),
+        firmware=firmware,
         temperature=float(bus.read_field(servo_id, ct.PRESENT_TEMPERATURE)),
         input_voltage=bus.read_field(servo_id, ct.PRESENT_INPUT_VOLTAGE) * ct.VOLT_PER_VOLTAGE_UNIT,
         operating_mode=bus.read_field(servo_id, ct.OPERATING_MODE),
@@ -45,14 +48,18 @@ def scan(port: str, baudrate: int = 1_000_000, latency_timer_ms: float = 4.0) ->
     bus.open()
     try:
         found = bus.broadcast_ping()
-        return [_info(bus, servo_id, model, firmware) for servo_id, (model, firmware) in sorted(found.items())]
+        return [
+            _info(bus, servo_id, model, firmware) for servo_id, (model, firmware) in sorted(found.items())
+        ]
     finally:
         bus.close()
 
 
 def check(config: DynamixelConfig) -> list[str]:
     """Problems between a profile's servo configuration and the bus (empty: ready to run). Read-only."""
-    bus = ServoBus(config.port, config.baudrate, retries=config.retries, latency_timer_ms=config.latency_timer_ms)
+    bus = ServoBus(
+        config.port, config.baudrate, retries=config.retries, latency_timer_ms=config.latency_timer_ms
+    )
     try:
         bus.open()
     except HardwareError as exc:
@@ -66,8 +73,10 @@ def check(config: DynamixelConfig) -> list[str]:
                 problems.append(f"{where}: no answer on {config.port} at {config.baudrate} bit/s")
                 continue
             if model != config.model_number:
-                problems.append(f"{where}: model {model} ({ct.MODEL_NAMES.get(model, '?')}), "
-                                f"expected {config.model_number}")
+                problems.append(
+                    f"{where}: model {model} ({ct.MODEL_NAMES.get(model, '?')}), "
+                    f"expected {config.model_number}"
+                )
             try:
                 firmware = bus.read_field(servo.id, ct.FIRMWARE_VERSION)
                 info = _info(bus, servo.id, model, firmware)
@@ -77,17 +86,25 @@ def check(config: DynamixelConfig) -> list[str]:
             if firmware < 38:
                 problems.append(f"{where}: firmware v{firmware} has no Bus Watchdog (needs v38 or later)")
             if info.hardware_error:
-                problems.append(f"{where}: Hardware Error Status 0x{info.hardware_error:02x}; reboot the servo")
+                problems.append(
+                    f"{where}: Hardware Error Status 0x{info.hardware_error:02x}; reboot the servo"
+                )
             if info.temperature > config.temperature_limit:
-                problems.append(f"{where}: {info.temperature:.0f} degC above the limit {config.temperature_limit}")
+                problems.append(
+                    f"{where}: {info.temperature:.0f} degC above the limit {config.temperature_limit}"
+                )
             if info.input_voltage < config.min_input_voltage:
-                problems.append(f"{where}: input voltage {info.input_voltage:.1f} V below {config.min_input_voltage} V")
+                problems.append(
+                    f"{where}: input voltage {info.input_voltage:.1f} V below {config.min_input_voltage} V"
+                )
             if info.torque_enabled:
                 problems.append(f"{where}: torque is on (another program is driving it?)")
             limit = bus.read_field(servo.id, ct.TEMPERATURE_LIMIT)
             if limit < config.temperature_limit:
-                problems.append(f"{where}: servo Temperature Limit (31) {limit} degC is below the profile's "
-                                f"{config.temperature_limit} degC: the servo would shut down first")
+                problems.append(
+                    f"{where}: servo Temperature Limit (31) {limit} degC is below the profile's "
+                    f"{config.temperature_limit} degC: the servo would shut down first"
+                )
     finally:
         bus.close()
     return problems

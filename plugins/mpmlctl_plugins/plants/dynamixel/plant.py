@@ -58,14 +58,24 @@ LEG_JOINTS = 3
 SETTLED_READS = 3
 """Consecutive reads inside the tolerances that count as 'settled' at the start pose."""
 
-STAT_NAMES = ("steps", "late_steps", "retries", "corrupt_packets", "dropped_replies", "port_errors", "tx_failures",
-              "max_control_delay_ms")
+STAT_NAMES = (
+    "steps",
+    "late_steps",
+    "retries",
+    "corrupt_packets",
+    "dropped_replies",
+    "port_errors",
+    "tx_failures",
+    "max_control_delay_ms",
+)
 
 
 def ask_operator(q: FloatArray) -> None:
     """Default ``operator_prompt``: ask on the terminal and wait for Enter."""
-    print(f"Place Leo at q = {np.round(q, 3).tolist()} rad (ankle, knee, hip, arm), then press Enter.",
-          file=sys.stderr)
+    print(
+        f"Place Leo at q = {np.round(q, 3).tolist()} rad (ankle, knee, hip, arm), then press Enter.",
+        file=sys.stderr,
+    )
     input()
 
 
@@ -86,8 +96,9 @@ class DynamixelPlant:
         self._direction = np.array([s.direction for s in self._servos], dtype=np.float64)
         self._offset = np.array([s.zero_offset for s in self._servos], dtype=np.float64)
         self._joint = np.array([SERVO_JOINT[n] for n in SERVO_NAMES])
-        self._bus = ServoBus(config.port, config.baudrate, retries=config.retries,
-                             latency_timer_ms=config.latency_timer_ms)
+        self._bus = ServoBus(
+            config.port, config.baudrate, retries=config.retries, latency_timer_ms=config.latency_timer_ms
+        )
         self._late = 0
         self._steps = 0
         self._max_delay = 0.0
@@ -118,12 +129,16 @@ class DynamixelPlant:
             elif model != self.config.model_number:
                 found = ct.MODEL_NAMES.get(model, "unknown model")
                 raise HardwareError(
-                    f"servo {name} (ID {servo_id}) is model {model} ({found}), expected {self.config.model_number} "
-                    f"({ct.MODEL_NAMES.get(self.config.model_number, '?')}); fix plant.model_number or the wiring")
+                    f"servo {name} (ID {servo_id}) is model {model} ({found}), expected "
+                    f"{self.config.model_number} ({ct.MODEL_NAMES.get(self.config.model_number, '?')}); "
+                    "fix plant.model_number or the wiring"
+                )
         if missing:
             raise HardwareError(
-                f"servo(s) {', '.join(missing)} do not answer on {self.config.port} at {self.config.baudrate} bit/s; "
-                "check power, cables and IDs (mpmlctl hw scan); torque was not enabled")
+                f"servo(s) {', '.join(missing)} do not answer on {self.config.port} "
+                f"at {self.config.baudrate} bit/s; "
+                "check power, cables and IDs (mpmlctl hw scan); torque was not enabled"
+            )
         self._torque_off()
         for servo_id in self._ids:
             self._bus.write_field(servo_id, ct.OPERATING_MODE, ct.OperatingMode.PWM)
@@ -137,8 +152,9 @@ class DynamixelPlant:
         self._guard.__enter__()
         return self
 
-    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
-                 tb: TracebackType | None) -> None:
+    def __exit__(
+        self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
+    ) -> None:
         try:
             self.close()
         finally:
@@ -192,17 +208,23 @@ class DynamixelPlant:
         if self._closed:
             raise HardwareError("the Dynamixel plant is closed; create a new one")
         if self._stopped is not None:
-            raise HardwareError(f"the Dynamixel plant stopped earlier ({self._stopped}); fix the cause and restart")
+            raise HardwareError(
+                f"the Dynamixel plant stopped earlier ({self._stopped}); fix the cause and restart"
+            )
 
     # ---- bus helpers
     def _read(self, give_up_at: float) -> Reading:
         """One Sync Read of 126..146 on all servos; BusError when it fails after its retries."""
-        data, errors = self._bus.sync_read(self._ids, ct.SENSOR_START, ct.SENSOR_LENGTH, give_up_at=give_up_at)
+        data, errors = self._bus.sync_read(
+            self._ids, ct.SENSOR_START, ct.SENSOR_LENGTH, give_up_at=give_up_at
+        )
         end = time.monotonic()
 
         def field(f: ct.Field) -> FloatArray:
             start = f.address - ct.SENSOR_START
-            return np.array([ct.decode(f, data[i][start : start + f.size]) for i in self._ids], dtype=np.float64)
+            return np.array(
+                [ct.decode(f, data[i][start : start + f.size]) for i in self._ids], dtype=np.float64
+            )
 
         horn = (field(ct.PRESENT_POSITION) - ct.POSITION_CENTER) * ct.RAD_PER_PULSE
         reading = Reading(
@@ -232,8 +254,12 @@ class DynamixelPlant:
         if problem is not None:
             raise self._fail(problem)
         knees = [i for i, n in enumerate(self._names) if n.endswith("knee")]
-        return Observation(q=q, qdot=qdot, temperature=float(reading.temperature[knees].mean()),
-                           time=max(0.0, reading.time - self._episode_start))
+        return Observation(
+            q=q,
+            qdot=qdot,
+            temperature=float(reading.temperature[knees].mean()),
+            time=max(0.0, reading.time - self._episode_start),
+        )
 
     def _sense(self) -> Reading:
         """A fresh reading, or HardwareError (torque off) when the bus is lost for comm_loss_timeout."""
@@ -251,10 +277,14 @@ class DynamixelPlant:
         assert self._reading is not None
         v_in = np.maximum(self._reading.input_voltage, 1.0)
         servo_u = self._direction * u[self._joint]
-        pwm = np.clip(np.rint(servo_u / v_in * ct.PWM_FULL_SCALE), -self.config.pwm_limit, self.config.pwm_limit)
+        pwm = np.clip(
+            np.rint(servo_u / v_in * ct.PWM_FULL_SCALE), -self.config.pwm_limit, self.config.pwm_limit
+        )
         command = {servo_id: int(p) for servo_id, p in zip(self._ids, pwm, strict=True)}
         if self.config.dry_run:
-            log.info("dry run: would send Goal PWM %s (joint voltages %s V)", command, np.round(u, 3).tolist())
+            log.info(
+                "dry run: would send Goal PWM %s (joint voltages %s V)", command, np.round(u, 3).tolist()
+            )
             return
         if time.monotonic() - self._bus.last_transaction > self.config.watchdog_s:
             self._rearm_watchdog()
@@ -264,7 +294,7 @@ class DynamixelPlant:
             raise self._fail(f"could not send the command ({exc})") from exc
 
     def _rearm_watchdog(self) -> None:
-        """The bus was silent longer than the Bus Watchdog: clear a possible watchdog error (goals read-only)."""
+        """The bus was silent longer than the Bus Watchdog: clear its error (which makes goals read-only)."""
         for servo_id in self._ids:
             self._bus.write_field(servo_id, ct.BUS_WATCHDOG, 0)
             self._bus.write_field(servo_id, ct.BUS_WATCHDOG, self.config.bus_watchdog)
@@ -272,7 +302,10 @@ class DynamixelPlant:
     def _voltages(self, u: FloatArray, q: FloatArray, qdot: FloatArray) -> FloatArray:
         v = np.clip(u, -self.config.voltage_limit, self.config.voltage_limit)
         if self.config.shoulder == "pd":
-            arm = self.config.shoulder_kp * (self.config.shoulder_target - q[3]) - self.config.shoulder_kd * qdot[3]
+            arm = (
+                self.config.shoulder_kp * (self.config.shoulder_target - q[3])
+                - self.config.shoulder_kd * qdot[3]
+            )
             v[3] = float(np.clip(arm, -self.config.voltage_limit, self.config.voltage_limit))
         return v
 
@@ -317,11 +350,18 @@ class DynamixelPlant:
         settled = 0
         deadline = start
         integral = np.zeros(4)
+        q_start, _ = self._joint_state(self._sense())
         while True:
             reading = self._sense()
             q, qdot = self._joint_state(reading)
+            ramp = 1.0 if c.reset_ramp_s == 0.0 else min(1.0, (reading.time - start) / c.reset_ramp_s)
+            set_point = q_start + (target - q_start) * (
+                3.0 * ramp**2 - 2.0 * ramp**3
+            )  # smooth start and stop
             self._observe(reading)  # safety limits apply while driving too
-            if np.all(np.abs(q - target) < c.reset_tolerance) and np.all(np.abs(qdot) < c.reset_rate_tolerance):
+            if np.all(np.abs(q - target) < c.reset_tolerance) and np.all(
+                np.abs(qdot) < c.reset_rate_tolerance
+            ):
                 settled += 1
                 if settled >= SETTLED_READS:
                     return reading
@@ -330,11 +370,18 @@ class DynamixelPlant:
             if reading.time - start > c.reset_timeout:
                 raise self._fail(
                     f"start pose {np.round(target, 3).tolist()} not reached within {c.reset_timeout} s "
-                    f"(at {np.round(q, 3).tolist()}); raise reset_kp/reset_voltage or use reset_mode='prompt'")
-            error = target - q
+                    f"(at {np.round(q, 3).tolist()}); raise reset_kp/reset_voltage or use reset_mode='prompt'"
+                )
+            error = set_point - q
             if c.reset_ki > 0.0:  # integrate, but never beyond what the voltage limit can use (anti-windup)
-                integral = np.clip(integral + error * self.dt, -c.reset_voltage / c.reset_ki, c.reset_voltage / c.reset_ki)
-            u = np.clip(c.reset_kp * error + c.reset_ki * integral - c.reset_kd * qdot, -c.reset_voltage, c.reset_voltage)
+                integral = np.clip(
+                    integral + error * self.dt, -c.reset_voltage / c.reset_ki, c.reset_voltage / c.reset_ki
+                )
+            u = np.clip(
+                c.reset_kp * error + c.reset_ki * integral - c.reset_kd * qdot,
+                -c.reset_voltage,
+                c.reset_voltage,
+            )
             self._send(np.clip(u, -c.voltage_limit, c.voltage_limit))
             deadline += self.dt
             time.sleep(max(0.0, deadline - time.monotonic()))
@@ -356,8 +403,12 @@ class DynamixelPlant:
         self._steps += 1
         if late:
             self._late += 1
-            log.warning("late step %d: read ended %.1f ms after the period's end (%d late so far)",
-                        self._steps, 1000.0 * (reading.time - self._deadline), self._late)
+            log.warning(
+                "late step %d: read ended %.1f ms after the period's end (%d late so far)",
+                self._steps,
+                1000.0 * (reading.time - self._deadline),
+                self._late,
+            )
             self._deadline = reading.time + self.dt
         else:
             self._deadline += self.dt
@@ -367,8 +418,11 @@ class DynamixelPlant:
     def stats(self) -> Mapping[str, float]:
         """Counters since construction: steps, late_steps, retries, corrupt_packets, dropped_replies, ..."""
         counters: dict[str, float] = {k: float(v) for k, v in self._bus.stats.items()}
-        counters.update(steps=float(self._steps), late_steps=float(self._late),
-                        max_control_delay_ms=1000.0 * self._max_delay)
+        counters.update(
+            steps=float(self._steps),
+            late_steps=float(self._late),
+            max_control_delay_ms=1000.0 * self._max_delay,
+        )
         return {name: counters[name] for name in STAT_NAMES}
 
     def snapshot(self) -> State:

@@ -35,7 +35,7 @@ def checked_action(u: object) -> FloatArray:
 
 @dataclass(frozen=True, slots=True)
 class Reading:
-    """One sensor read of the seven servos (joint-side units: rad, rad/s, degC, V, A), in SERVO_NAMES order."""
+    """One sensor read of the seven servos in SERVO_NAMES order (joint side: rad, rad/s, degC, V, A)."""
 
     angle: FloatArray
     rate: FloatArray

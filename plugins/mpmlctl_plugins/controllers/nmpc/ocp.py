@@ -1,0 +1,308 @@
+"""The NMPC's optimal control problem, discretised by direct multiple shooting, as CasADi functions.
+
+States x = (q, qdot) (rad, rad/s), controls u (V), piecewise constant over N intervals; parameter h_ref (m).
+
+    min   sum_k w_k ||r(x_k, h_ref)||^2 + penalty(slacks)        (Gauss-Newton, trapezoidal weights w_k)
+    s.t.  x_0 = measured state,  x_{k+1} = F(x_k, u_k),  |u_k| <= u_max,
+          q_lower <= q_k <= q_upper, |qdot_k| <= rate_max, heel <= x_c(q_k) <= tip   (k = 1..N, soft)
+
+``qp_data`` linearises every interval (one mapped call), condenses the states out (dx = G du + c) and
+returns a dense QP in z = (du, s): N*4 control steps and one slack per node. The right-hand side stays
+one function; integrators and their sensitivities are built from calls to it (DESIGN.md section 4).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import casadi as ca
+import numpy as np
+
+from mpmlctl.leo import kinematics as kin
+from mpmlctl.leo import params
+from mpmlctl_plugins.controllers.nmpc.config import NmpcConfig
+
+NX, NU, NQ = 8, 4, 4
+NR = 7
+"""Residuals: height, CoM x, torso pitch, four joint rates."""
+NC = 9
+"""Softened path constraints per node: 8 state bounds and x_c."""
+CONSTRAINT_SCALE = np.array([1.0] * 8 + [0.01])
+"""A slack of 1 means 1 rad, 1 rad/s or 0.01 m of violation."""
+
+# 2-stage Radau IIA (order 3, L-stable, stiffly accurate): Butcher matrix and its square.
+_RADAU_A = np.array([[5.0 / 12.0, -1.0 / 12.0], [3.0 / 4.0, 1.0 / 4.0]])
+_RADAU_C = _RADAU_A.sum(axis=1)
+_RADAU_A2 = _RADAU_A @ _RADAU_A
+
+
+def residuals(cfg: NmpcConfig) -> ca.Function:
+    """``residual(x, h_ref) -> (r, dr/dx)``: the least-squares residuals of FACTS section 4."""
+    x = ca.SX.sym("x", NX)
+    href = ca.SX.sym("h_ref")
+    q = x[:NQ]
+    w = cfg.weights
+    r = ca.vertcat(
+        w.height * (kin.root_height(q) - href),
+        w.com * (kin.com_x(q) - params.X_SC),
+        w.pitch * (kin.torso_pitch(q) - params.PITCH_REF),
+        w.rate * x[NQ:],
+    )
+    return ca.Function("residual", [x, href], [r, ca.jacobian(r, x)])
+
+
+def path_constraints() -> ca.Function:
+    """``path(x) -> (c, dc/dx)`` with c = (q, qdot, x_c), before scaling."""
+    x = ca.SX.sym("x", NX)
+    c = ca.vertcat(x, kin.com_x(x[:NQ]))
+    return ca.Function("path", [x], [c, ca.jacobian(c, x)])
+
+
+def constraint_bounds(cfg: NmpcConfig) -> tuple[np.ndarray, np.ndarray]:
+    """Lower and upper bounds of ``path_constraints`` (rad, rad/s, m)."""
+    lower = np.r_[cfg.q_lower, [-cfg.rate_max] * NQ, params.HEEL_X]
+    upper = np.r_[cfg.q_upper, [cfg.rate_max] * NQ, params.TIP_X]
+    return lower, upper
+
+
+def _acceleration_jacobian(rhs: ca.Function) -> ca.Function:
+    """``acc(x, u) -> (qddot, d qddot / d(x, u))`` from the right-hand side (rows 4..7 of f)."""
+    x = ca.SX.sym("x", NX)
+    u = ca.SX.sym("u", NU)
+    a = rhs(x, u)[NQ:]
+    return ca.Function("acc", [x, u], [a, ca.jacobian(a, ca.vertcat(x, u))])
+
+
+def _gauss_solve(n: int, k: int) -> ca.Function:
+    """``solve(M, B) -> M^-1 B`` by Gaussian elimination without pivoting (SX, n x n).
+
+    Used on I - h (A kron J)-type matrices whose diagonal is dominated by 1 + h a_ii (damping) > 0.
+    """
+    M = ca.SX.sym("M", n, n)
+    B = ca.SX.sym("B", n, k)
+    a = [[M[i, j] for j in range(n)] for i in range(n)]
+    b = [[B[i, j] for j in range(k)] for i in range(n)]
+    for p in range(n):
+        inv = 1.0 / a[p][p]
+        for i in range(p + 1, n):
+            factor = a[i][p] * inv
+            for j in range(p + 1, n):
+                a[i][j] = a[i][j] - factor * a[p][j]
+            for j in range(k):
+                b[i][j] = b[i][j] - factor * b[p][j]
+    x: list[list[Any]] = [[0.0] * k for _ in range(n)]
+    for i in reversed(range(n)):
+        for j in range(k):
+            s = b[i][j]
+            for m in range(i + 1, n):
+                s = s - a[i][m] * x[m][j]
+            x[i][j] = s / a[i][i]
+    return ca.Function(f"gauss_solve_{n}_{k}", [M, B], [ca.vertcat(*[ca.horzcat(*row) for row in x])])
+
+
+def _radau_interval(rhs: ca.Function, cfg: NmpcConfig) -> ca.Function:
+    """One shooting interval by Radau IIA steps, with sensitivities by the implicit function theorem.
+
+    The position stages are eliminated (Kq_i = qdot + h sum_j a_ij Kv_j), so each step solves only for
+    the two stage accelerations (8 unknowns) by ``newton_iterations`` simplified Newton steps with the
+    Jacobian at the step start. The sensitivity uses the Jacobians at the final stage points.
+    """
+    acc = _acceleration_jacobian(rhs)
+    solve1 = _gauss_solve(2 * NQ, 1)
+    solve12 = _gauss_solve(2 * NQ, NX + NU)
+    h = cfg.interval_s / cfg.integrator_steps
+    A, c, A2 = _RADAU_A, _RADAU_C, _RADAU_A2
+    x = ca.MX.sym("x", NX)
+    u = ca.MX.sym("u", NU)
+    q, v = x[:NQ], x[NQ:]
+    S = ca.MX.eye(NX)[:, :]
+    S = ca.horzcat(S, ca.MX.zeros(NX, NU))
+    E = ca.horzcat(ca.MX.zeros(NU, NX), ca.MX.eye(NU))
+    I4 = ca.MX.eye(NQ)
+
+    def stages(q: Any, v: Any, kv: list[Any]) -> list[tuple[Any, Any]]:
+        return [
+            (
+                q + h * c[i] * v + h * h * (A2[i, 0] * kv[0] + A2[i, 1] * kv[1]),
+                v + h * (A[i, 0] * kv[0] + A[i, 1] * kv[1]),
+            )
+            for i in range(2)
+        ]
+
+    def newton_matrix(jq: list[Any], jv: list[Any]) -> Any:
+        rows = []
+        for i in range(2):
+            rows.append(
+                ca.horzcat(
+                    *[(I4 if i == l else 0) - h * h * A2[i, l] * jq[i] - h * A[i, l] * jv[i] for l in range(2)]
+                )
+            )
+        return ca.vertcat(*rows)
+
+    for _ in range(cfg.integrator_steps):
+        a0, J0 = acc(ca.vertcat(q, v), u)
+        M0 = newton_matrix([J0[:, :NQ]] * 2, [J0[:, NQ:NX]] * 2)
+        kv = [a0, a0]
+        for _ in range(cfg.newton_iterations):
+            g = ca.vertcat(*[kv[i] - acc(ca.vertcat(*st), u)[0] for i, st in enumerate(stages(q, v, kv))])
+            dk = solve1(M0, g)
+            kv = [kv[0] - dk[:NQ], kv[1] - dk[NQ:]]
+        st = stages(q, v, kv)
+        jac = [acc(ca.vertcat(*s), u)[1] for s in st]
+        jq = [j[:, :NQ] for j in jac]
+        jv = [j[:, NQ:NX] for j in jac]
+        ju = [j[:, NX:] for j in jac]
+        Sq, Sv = S[:NQ, :], S[NQ:, :]
+        rhs_sens = ca.vertcat(*[jq[i] @ (Sq + h * c[i] * Sv) + jv[i] @ Sv + ju[i] @ E for i in range(2)])
+        dkv = solve12(newton_matrix(jq, jv), rhs_sens)
+        dk = [dkv[:NQ, :], dkv[NQ:, :]]
+        q, v = st[1]  # stiffly accurate: the last stage is the step's end point
+        S = ca.vertcat(
+            Sq + h * Sv + h * h * (A2[1, 0] * dk[0] + A2[1, 1] * dk[1]),
+            Sv + h * (A[1, 0] * dk[0] + A[1, 1] * dk[1]),
+        )
+    return ca.Function("interval", [x, u], [ca.vertcat(q, v), S], ["x", "u"], ["x_next", "sens"])
+
+
+def _rk4_interval(rhs: ca.Function, cfg: NmpcConfig) -> ca.Function:
+    """One shooting interval by classical RK4, forward sensitivities propagated stage by stage."""
+    xs = ca.SX.sym("x", NX)
+    us = ca.SX.sym("u", NU)
+    fx = rhs(xs, us)
+    jac = ca.Function("rhs_jac", [xs, us], [fx, ca.jacobian(fx, ca.vertcat(xs, us))])
+    h = cfg.interval_s / cfg.integrator_steps
+    x = ca.MX.sym("x", NX)
+    u = ca.MX.sym("u", NU)
+    S = ca.horzcat(ca.MX.eye(NX), ca.MX.zeros(NX, NU))
+    E = ca.horzcat(ca.MX.zeros(NU, NX), ca.MX.eye(NU))
+    xk = x
+    for _ in range(cfg.integrator_steps):
+        k1, J1 = jac(xk, u)
+        d1 = J1 @ ca.vertcat(S, E)
+        k2, J2 = jac(xk + h / 2 * k1, u)
+        d2 = J2 @ ca.vertcat(S + h / 2 * d1, E)
+        k3, J3 = jac(xk + h / 2 * k2, u)
+        d3 = J3 @ ca.vertcat(S + h / 2 * d2, E)
+        k4, J4 = jac(xk + h * k3, u)
+        d4 = J4 @ ca.vertcat(S + h * d3, E)
+        xk = xk + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        S = S + h / 6 * (d1 + 2 * d2 + 2 * d3 + d4)
+    return ca.Function("interval", [x, u], [xk, S], ["x", "u"], ["x_next", "sens"])
+
+
+def interval_function(rhs: ca.Function, cfg: NmpcConfig) -> ca.Function:
+    """``interval(x, u) -> (x_next, d x_next / d(x, u))`` for the configured integrator."""
+    return _radau_interval(rhs, cfg) if cfg.integrator == "radau" else _rk4_interval(rhs, cfg)
+
+
+@dataclass(frozen=True)
+class QpLayout:
+    """Sizes of the condensed QP."""
+
+    intervals: int
+    n_du: int
+    n_z: int
+    n_rows: int
+    udot_rows: int
+
+
+def layout(cfg: NmpcConfig) -> QpLayout:
+    n = cfg.intervals
+    udot_rows = n * NU if cfg.udot_max is not None else 0
+    return QpLayout(n, n * NU, n * NU + n, 2 * n * NC + udot_rows, udot_rows)
+
+
+def qp_data(rhs: ca.Function, cfg: NmpcConfig) -> ca.Function:
+    """The RTI linearisation and condensing as one function.
+
+    ``qp_data(x0, h_ref, X, U, u_prev) -> (H, g, A, lba, uba, lbz, ubz, Gx, cx, check)`` with X the
+    (8 x N+1) node states and U the (4 x N) controls of the current iterate, u_prev the last applied
+    control (for the optional rate bound). The QP is in z = (du, s); the node states move by
+    dX = Gx du + cx. ``check`` is a sum of every output: non-finite iff some output is.
+    """
+    lay = layout(cfg)
+    n = cfg.intervals
+    T = cfg.interval_s
+    x0 = ca.MX.sym("x0", NX)
+    href = ca.MX.sym("h_ref")
+    X = ca.MX.sym("X", NX, n + 1)
+    U = ca.MX.sym("U", NU, n)
+    uprev = ca.MX.sym("u_prev", NU)
+
+    mapped = interval_function(rhs, cfg).map(n)
+    Xn, Sens = mapped(X[:, :n], U)
+    res = residuals(cfg).map(n)
+    R, Rjac = res(X[:, 1:], ca.repmat(href, 1, n))
+    C, Cjac = path_constraints().map(n)(X[:, 1:])
+    lower, upper = constraint_bounds(cfg)
+    scale = ca.DM(1.0 / CONSTRAINT_SCALE)
+
+    G: Any = ca.MX(NX, lay.n_du)  # structurally zero: dx_0 does not depend on du
+    cvec: Any = x0 - X[:, 0]
+    Gs, cs, L_rows, r_rows, A_rows, lba, uba = [G], [cvec], [], [], [], [], []
+    for k in range(n):
+        Sk = Sens[:, k * (NX + NU) : (k + 1) * (NX + NU)]
+        Ak, Bk = Sk[:, :NX], Sk[:, NX:]
+        select = ca.DM(NU, lay.n_du)
+        for j in range(NU):
+            select[j, k * NU + j] = 1.0
+        G = Ak @ G + Bk @ select
+        cvec = Ak @ cvec + Xn[:, k] - X[:, k + 1]
+        Gs.append(G)
+        cs.append(cvec)
+        weight = T if k < n - 1 else T / 2  # trapezoid over nodes 1..N (node 0 is fixed)
+        Ck = Rjac[:, k * NX : (k + 1) * NX]
+        L_rows.append(np.sqrt(weight) * (Ck @ G))
+        r_rows.append(np.sqrt(weight) * (R[:, k] + Ck @ cvec))
+        Jk = Cjac[:, k * NX : (k + 1) * NX]
+        rows = scale * (Jk @ G)
+        value = C[:, k] + Jk @ cvec
+        slack = ca.DM(NC, n)
+        slack[:, k] = 1.0
+        A_rows += [ca.horzcat(rows, slack), ca.horzcat(rows, -slack)]
+        lba += [scale * (ca.DM(lower) - value), -ca.inf * ca.DM.ones(NC)]
+        uba += [ca.inf * ca.DM.ones(NC), scale * (ca.DM(upper) - value)]
+    if cfg.udot_max is not None:
+        diff = ca.DM(lay.udot_rows, lay.n_du)
+        for i in range(lay.udot_rows):
+            diff[i, i] = 1.0
+            if i >= NU:
+                diff[i, i - NU] = -1.0
+        Uflat = ca.vec(U)
+        current = diff @ Uflat - ca.vertcat(uprev, ca.DM.zeros(lay.udot_rows - NU))
+        limit = ca.vertcat(
+            cfg.udot_max * cfg.control_period * ca.DM.ones(NU), cfg.udot_max * T * ca.DM.ones(lay.udot_rows - NU)
+        )
+        A_rows.append(ca.horzcat(diff, ca.DM(lay.udot_rows, n)))
+        lba.append(-limit - current)
+        uba.append(limit - current)
+
+    L = ca.vertcat(*L_rows)
+    r0 = ca.vertcat(*r_rows)
+    H = ca.diagcat(L.T @ L + cfg.regularization * ca.DM.eye(lay.n_du), cfg.slack_l2 * ca.DM.eye(n))
+    g = ca.vertcat(L.T @ r0, cfg.slack_l1 * ca.DM.ones(n))
+    Amat = ca.vertcat(*A_rows)
+    Uflat = ca.vec(U)
+    lbz = ca.vertcat(-cfg.u_max - Uflat, ca.DM.zeros(n))
+    ubz = ca.vertcat(cfg.u_max - Uflat, ca.inf * ca.DM.ones(n))
+    Gx = ca.vertcat(*Gs)
+    cx = ca.vertcat(*cs)
+    finite_parts = [H, g, Amat, Gx, cx, r0]
+    check = sum(ca.sum1(ca.sum2(p)) for p in finite_parts)
+    outputs = [H, g, Amat, ca.vertcat(*lba), ca.vertcat(*uba), lbz, ubz, Gx, cx, check]
+    return ca.Function(
+        "nmpc_qp_data",
+        [x0, href, X, U, uprev],
+        [ca.densify(o) for o in outputs],
+        ["x0", "h_ref", "X", "U", "u_prev"],
+        ["H", "g", "A", "lba", "uba", "lbz", "ubz", "Gx", "cx", "check"],
+    )
+
+
+def hold_voltage(rhs: ca.Function, x: np.ndarray) -> np.ndarray:
+    """Voltages that give zero joint acceleration at state ``x`` (V): the initial control guess."""
+    acc = _acceleration_jacobian(rhs)
+    a, J = acc(x, np.zeros(NU))
+    du = np.linalg.solve(np.asarray(J)[:, NX:], -np.asarray(a).ravel())
+    return np.asarray(du, dtype=float)
