@@ -229,5 +229,19 @@ def default_run_path(root: Path, profile: str, seed: int) -> Path:
     return root / profile / f"{stamp}-s{seed}"
 
 
+def write_progress(path: Path, steps: int, total: int) -> None:
+    """Steps done so far, for a sweep's progress display (replaced whole; not fsynced: advisory only)."""
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text(json.dumps({"steps": steps, "total": total}), encoding="utf-8")
+    os.replace(tmp, path)
+
+
+def read_progress(path: Path) -> int:
+    try:
+        return int(json.loads(path.read_text(encoding="utf-8"))["steps"])
+    except (OSError, ValueError, KeyError, TypeError):
+        return 0
+
+
 def command_line() -> list[str]:
     return ["mpmlctl", *sys.argv[1:]]

@@ -12,7 +12,7 @@ from rich.table import Table
 from mpmlctl.cli.app import SET_OPTION, app, command, console
 from mpmlctl.errors import ConfigError
 from mpmlctl.profiles import Profile, load_profile, profile_from_dict, read_toml
-from mpmlctl.runs import RunFolder, check_writable, command_line, default_run_path, package_versions
+from mpmlctl.runs import RunFolder, check_writable, command_line, default_run_path, package_versions, write_progress
 from mpmlctl.training import Progress as TrainProgress
 from mpmlctl.training import Trainer, build_loop, summarize_test
 
@@ -61,6 +61,8 @@ def train_command(
     overrides: list[str] = SET_OPTION,
     out: Path = typer.Option(Path("runs"), "--out", help="Folder under which run folders are made."),
     resume: Path | None = typer.Option(None, "--resume", help="Continue this run folder from its last checkpoint."),
+    run_dir: Path | None = typer.Option(None, "--run-dir", hidden=True, help="Exact run folder (used by sweep)."),
+    progress_file: Path | None = typer.Option(None, "--progress-file", hidden=True, help="Write steps here (sweep)."),
 ) -> None:
     """Train PROFILE's learner on its plant, with greedy test episodes and checkpoints."""
     if resume is not None:
@@ -74,21 +76,22 @@ def train_command(
         if resolved.learner is None:
             raise ConfigError(f"profile '{resolved.name}' has no [learner] section; nothing to train (try 'mpmlctl eval')")
         total = steps or resolved.training.steps
-        check_writable(out)
+        check_writable(run_dir.parent if run_dir is not None else out)
     loop = build_loop(resolved)
     created = False
     try:
         if resume is None:
             info = {"profile": resolved.name, "seed": seed, "steps": total, "command": command_line(),
                     "versions": package_versions(), "status": "running"}
-            run = RunFolder.create(default_run_path(out, resolved.name, seed), resolved.to_toml(), info)
+            path = run_dir if run_dir is not None else default_run_path(out, resolved.name, seed)
+            run = RunFolder.create(path, resolved.to_toml(), info)
             created = True
         trainer = Trainer(resolved, loop, run, seed, total)
         latest = run.latest_checkpoint() if resume is not None else None
         if latest is not None:
             trainer.restore(latest)
             console.print(f"resuming {run.path} at step {trainer.steps}")
-        _train(trainer, run)
+        _train(trainer, run, progress_file)
     except BaseException:
         if created and not run.checkpoint_folders():
             shutil.rmtree(run.path, ignore_errors=True)
@@ -97,7 +100,7 @@ def train_command(
         loop.plant.close()
 
 
-def _train(trainer: Trainer, run: RunFolder) -> None:
+def _train(trainer: Trainer, run: RunFolder, progress_file: Path | None) -> None:
     with _progress_bar() as bar:
         task = bar.add_task(trainer.profile.name, total=trainer.total_steps, completed=trainer.steps, rate=0.0,
                             episodes=trainer.episodes, falls=0, test="-")
@@ -107,6 +110,8 @@ def _train(trainer: Trainer, run: RunFolder) -> None:
             elapsed = bar.tasks[0].elapsed or 1e-9
             bar.update(task, completed=p.steps, rate=(p.steps - start_steps) / elapsed, episodes=p.episodes,
                        falls=p.falls, test=_test_text(p.last_test))
+            if progress_file is not None:
+                write_progress(progress_file, p.steps, p.total)
 
         try:
             trainer.train(show)

@@ -9,20 +9,23 @@ import numpy as np
 from mpmlctl.contracts import FloatArray
 from mpmlctl.errors import ActionError
 from mpmlctl.leo import params
-from mpmlctl.leo.friction import SCALAR, AnyFriction, CoulombFriction, ThermalFriction
+from mpmlctl.leo.friction import LOAD_SMOOTHING, AnyFriction, CoulombFriction, ThermalFriction
 
 
 def validate_action(u: object, limit: float) -> FloatArray:
-    """``u`` as a float array of shape (4,), clipped to +-``limit`` V; ActionError if malformed."""
-    try:
-        a = np.asarray(u, dtype=float)
-    except (TypeError, ValueError) as exc:
-        raise ActionError(f"action must be 4 voltages (V) as numbers, got {u!r}: {exc}") from None
+    """``u`` as a new float array of shape (4,), clipped to +-``limit`` V; ActionError if malformed."""
+    if isinstance(u, np.ndarray) and u.dtype == np.float64:
+        a = u
+    else:
+        try:
+            a = np.asarray(u, dtype=float)
+        except (TypeError, ValueError) as exc:
+            raise ActionError(f"action must be 4 voltages (V) as numbers, got {u!r}: {exc}") from None
     if a.shape != (4,):
         raise ActionError(f"action must have shape (4,) (ankle, knee, hip, arm volts), got shape {a.shape}")
-    if not np.all(np.isfinite(a)):
+    if not np.isfinite(a).all():
         raise ActionError(f"action must be finite, got {a.tolist()}; check the controller or learner output")
-    clipped: FloatArray = np.clip(a, -limit, limit)
+    clipped: FloatArray = np.minimum(np.maximum(a, -limit), limit)
     return clipped
 
 
@@ -62,12 +65,28 @@ class ScalarMotors:
             kc, k = friction.voltage, friction.sharpness
             return [k_tau * (u[j] - kc * math.tanh(k * qdot[j]) - k_emf * qdot[j]) for j in range(4)]
         if isinstance(friction, ThermalFriction):
-            out = [0.0, 0.0, 0.0, 0.0]
-            temperature = self.temperature
-            for j in range(4):
-                w, temp = qdot[j], temperature[j]
-                u_eff = u[j] - float(friction.loss(w, u[j], temp, SCALAR))
-                temperature[j] = temp + dt * float(friction.temperature_rate(w, u_eff, temp))
-                out[j] = k_tau * (u_eff - k_emf * w)
-            return out
+            return self._thermal_torques(friction, qdot, u, dt)
         return [k_tau * (u[j] - k_emf * qdot[j]) for j in range(4)]
+
+    def _thermal_torques(
+        self, f: ThermalFriction, qdot: list[float], u: list[float], dt: float
+    ) -> list[float]:
+        # ThermalFriction.magnitude / loss / temperature_rate, inlined on floats (this runs 25x per step)
+        k_tau, k_emf, r = params.TORQUE_PER_VOLT, params.BACK_EMF, params.RESISTANCE
+        eps, ambient, kc = LOAD_SMOOTHING, f.ambient, f.voltage
+        alpha, beta = f.temperature_coefficient, f.torque_coefficient
+        k, heat_gain, rate = f.sharpness, f.thermal_resistance * r, dt / f.time_constant
+        tanh, sqrt = math.tanh, math.sqrt
+        temperature = self.temperature
+        out = [0.0, 0.0, 0.0, 0.0]
+        for j in range(4):
+            w, temp, uj = qdot[j], temperature[j], u[j]
+            tau0 = k_tau * (uj - k_emf * w)
+            magnitude = kc * max(0.0, 1.0 + alpha * (temp - ambient)) + beta * (
+                sqrt(tau0 * tau0 + eps * eps) - eps
+            )
+            u_eff = uj - magnitude * tanh(k * w)
+            current = (u_eff - k_emf * w) / r
+            temperature[j] = temp + rate * (heat_gain * current * current - (temp - ambient))
+            out[j] = k_tau * (u_eff - k_emf * w)
+        return out

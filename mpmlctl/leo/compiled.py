@@ -22,7 +22,8 @@ import numpy as np
 
 from mpmlctl.contracts import FloatArray
 
-CFLAGS = ("-O3", "-fPIC", "-shared", "-fno-fast-math")
+CFLAGS = ("-O3", "-fPIC", "-shared", "-fno-math-errno")
+"""-fno-math-errno lets gcc inline sqrt and pair sin/cos; results stay IEEE (no -ffast-math)."""
 _DoubleP = ctypes.POINTER(ctypes.c_double)
 
 

@@ -44,6 +44,10 @@ SCALAR = Ops(math.tanh, math.sqrt, max)
 """Plain Python floats: the cheapest for a per-substep loop over four joints."""
 
 
+LOAD_SMOOTHING = 0.01
+"""e in the smooth |tau0| = sqrt(tau0^2 + e^2) - e of the thermal model, Nm."""
+
+
 class _Model(BaseModel):
     model_config = ConfigDict(frozen=True, extra="forbid")
 
@@ -134,7 +138,7 @@ class ThermalFriction(_Model):
 
     def magnitude(self, qdot: Expr, u: Expr, temperature: Expr, ops: Ops) -> Expr:
         """Friction magnitude F (V) of one joint or elementwise."""
-        eps = 0.01
+        eps = LOAD_SMOOTHING
         tau0 = params.TORQUE_PER_VOLT * (u - params.BACK_EMF * qdot)
         load = ops.sqrt(tau0 * tau0 + eps * eps) - eps
         heat = ops.fmax(0.0, 1.0 + self.temperature_coefficient * (temperature - self.ambient))

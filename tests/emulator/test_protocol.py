@@ -52,7 +52,11 @@ def test_parser_splits_packets_skips_garbage_and_flags_bad_crc() -> None:
     parser = PacketParser()
     stream = b"\x00\x13" + first + second + bytes(broken)
     packets = parser.feed(stream[:9]) + parser.feed(stream[9:])
-    assert [(p.servo_id, p.instruction, p.crc_ok) for p in packets] == [(1, 1, True), (2, 3, True), (3, 1, False)]
+    assert [(p.servo_id, p.instruction, p.crc_ok) for p in packets] == [
+        (1, 1, True),
+        (2, 3, True),
+        (3, 1, False),
+    ]
     assert packets[1].params == bytes([100, 0, 0xFF, 0xFF, 0xFD, 0x01])  # unstuffed
 
 

@@ -8,11 +8,11 @@ import casadi as ca
 import numpy as np
 import pybullet as pb
 import pytest
+from mpmlctl_plugins.plants.bullet import BulletPlant, BulletPlantConfig
 
 from mpmlctl.leo import dynamics, params
 from mpmlctl.leo.actuation import ScalarMotors
 from mpmlctl.leo.friction import AnyFriction, CoulombFriction, NoFriction, ThermalFriction
-from mpmlctl_plugins.plants.bullet import BulletPlant, BulletPlantConfig
 
 FRICTIONS: list[AnyFriction] = [NoFriction(), CoulombFriction(), ThermalFriction()]
 
@@ -35,7 +35,7 @@ def _random_states(rng: np.random.Generator, n: int) -> Iterator[tuple[np.ndarra
 
 @pytest.mark.parametrize("friction", FRICTIONS, ids=lambda f: f.kind)
 def test_accelerations_match_pybullet(bullet: BulletPlant, friction: AnyFriction) -> None:
-    """qdd = M^-1 (tau - h) from PyBullet's mass matrix and inverse dynamics, tau from the plant's motor code."""
+    """qdd = M^-1 (tau - h) from PyBullet's M and inverse dynamics, tau from the plant's motor code."""
     rhs = dynamics.leo_rhs(friction)
     motors = ScalarMotors(friction)
     rng = np.random.default_rng(11)
@@ -46,7 +46,9 @@ def test_accelerations_match_pybullet(bullet: BulletPlant, friction: AnyFriction
         tau = np.array(motors.torques(qdot.tolist(), u.tolist(), 0.0))
         M = np.array(pb.calculateMassMatrix(bullet.body, q.tolist(), physicsClientId=bullet.client))
         h = np.array(
-            pb.calculateInverseDynamics(bullet.body, q.tolist(), qdot.tolist(), [0.0] * 4, physicsClientId=bullet.client)
+            pb.calculateInverseDynamics(
+                bullet.body, q.tolist(), qdot.tolist(), [0.0] * 4, physicsClientId=bullet.client
+            )
         )
         expected = np.linalg.solve(M, tau - h)
         x = np.concatenate([q, qdot, temperature if friction.n_states else []])
@@ -94,7 +96,9 @@ def test_one_step_is_rk4_of_the_rhs(friction: AnyFriction) -> None:
     rng = np.random.default_rng(14)
     n = dynamics.state_size(friction)
     for _ in range(3):
-        x = np.concatenate([rng.uniform(params.Q_LOWER, params.Q_UPPER), rng.uniform(-3, 3, 4), [30.0] * (n - 8)])
+        x = np.concatenate(
+            [rng.uniform(params.Q_LOWER, params.Q_UPPER), rng.uniform(-3, 3, 4), [30.0] * (n - 8)]
+        )
         u = rng.uniform(-5, 5, 4)
         expected = x.copy()
         h = params.SUBSTEP
@@ -113,7 +117,9 @@ def test_energy_never_increases_without_voltage(friction: AnyFriction) -> None:
     rng = np.random.default_rng(15)
     n = dynamics.state_size(friction)
     for _ in range(4):
-        x = np.concatenate([rng.uniform(params.Q_LOWER, params.Q_UPPER), rng.uniform(-5, 5, 4), [40.0] * (n - 8)])
+        x = np.concatenate(
+            [rng.uniform(params.Q_LOWER, params.Q_UPPER), rng.uniform(-5, 5, 4), [40.0] * (n - 8)]
+        )
         energy = dynamics.mechanical_energy(x)
         start = energy
         for _ in range(100):

@@ -24,15 +24,15 @@ class Holder(BaseModel):
 
 
 def test_selected_by_name_or_table() -> None:
-    assert isinstance(Holder(friction="none").friction, NoFriction)  # type: ignore[arg-type]
-    assert isinstance(Holder(friction="coulomb").friction, CoulombFriction)  # type: ignore[arg-type]
+    assert isinstance(Holder(friction="none").friction, NoFriction)
+    assert isinstance(Holder(friction="coulomb").friction, CoulombFriction)
     thermal = Holder.model_validate({"friction": {"kind": "thermal", "time_constant": 60.0}}).friction
     assert isinstance(thermal, ThermalFriction) and thermal.time_constant == 60.0
 
 
 def test_unknown_kind_and_extra_keys_are_rejected() -> None:
     with pytest.raises(ValidationError):
-        Holder(friction="viscous")  # type: ignore[arg-type]
+        Holder(friction="viscous")
     with pytest.raises(ValidationError):
         Holder.model_validate({"friction": {"kind": "coulomb", "volt": 0.3}})
 

@@ -27,8 +27,12 @@ def test_root_height_matches_the_closed_form() -> None:
     q = rng.uniform(params.Q_LOWER, params.Q_UPPER, size=(50, 4))
     a, b, phi = q[:, 0], q[:, 0] + q[:, 1], q[:, 0] + q[:, 1] + q[:, 2]
     closed = (
-        0.04859 + 0.1085 * np.cos(a) + 0.00405 * np.sin(a) + 0.116 * np.cos(b)
-        + 0.120775 * np.cos(phi) + 0.00273 * np.sin(phi)
+        0.04859
+        + 0.1085 * np.cos(a)
+        + 0.00405 * np.sin(a)
+        + 0.116 * np.cos(b)
+        + 0.120775 * np.cos(phi)
+        + 0.00273 * np.sin(phi)
     )
     np.testing.assert_allclose(kin.root_height(q), closed, rtol=0, atol=1e-12)
 

@@ -15,8 +15,8 @@ def test_motor_constants() -> None:
 
 
 def test_timing() -> None:
-    assert params.SUBSTEPS * params.SUBSTEP == pytest.approx(params.CONTROL_PERIOD)
-    assert params.SUBSTEP == pytest.approx(1.2e-3)
+    assert pytest.approx(params.CONTROL_PERIOD) == params.SUBSTEPS * params.SUBSTEP
+    assert pytest.approx(1.2e-3) == params.SUBSTEP
 
 
 def test_start_poses_are_read_only_and_inside_bounds() -> None:

@@ -119,7 +119,7 @@ class DpgCore:
 
     def _read(self, slots: SlotArray) -> FloatArray:
         """Mean of the active weights of every output, shape (1 + 2 actions,)."""
-        total: FloatArray = self._weights[slots].sum(axis=0)
+        total: FloatArray = np.add.reduce(self._weights.take(slots, axis=0), axis=0)
         return total / len(slots)
 
     def _clip(self, mu: FloatArray) -> FloatArray:
@@ -231,10 +231,11 @@ class DpgCore:
                 f" {self.coding.widths.tolist()}; restore it with the [learner] settings it was trained with"
             )
         n = coords.shape[0] if coords.ndim == 2 else -1
-        if coords.shape != (n, n_coords) or weights.shape != (n, n_outputs):
+        integral = bool(np.all(coords == np.floor(coords)))
+        if coords.shape != (n, n_coords) or weights.shape != (n, n_outputs) or not integral:
             raise RunError(
                 f"learner checkpoint has tile_coords {coords.shape} and weights {weights.shape};"
-                f" expected (n, {n_coords}) and (n, {n_outputs}) with the same n (tilings or actions differ?)"
+                f" expected integer (n, {n_coords}) and (n, {n_outputs}) with the same n (another learner?)"
             )
         tilings = coords[:, -1]
         if n and (tilings.min() < 0 or tilings.max() >= self.coding.tilings):
@@ -242,11 +243,12 @@ class DpgCore:
                 f"learner checkpoint holds tiles of more tilings than this learner's {self.coding.tilings}"
             )
         slots, values = state["trace_slots"], state["trace_values"]
-        in_range = not slots.size or 1 <= slots.min() <= slots.max() <= n
-        if slots.ndim != 1 or values.shape != slots.shape or not in_range:
+        distinct = np.unique(slots).size == slots.size
+        valid = not slots.size or (1 <= slots.min() <= slots.max() <= n and distinct)
+        if slots.ndim != 1 or values.shape != slots.shape or not valid:
             raise RunError(
                 f"learner checkpoint has trace_slots {slots.shape} and trace_values {values.shape};"
-                f" expected two equal 1-D arrays of slots in 1..{n}"
+                f" expected two equal 1-D arrays of distinct slots in 1..{n}"
             )
         try:
             memory = TileMemory.rebuild(self.coding, coords.astype(np.int64))

@@ -158,9 +158,13 @@ def test_snapshot_restore_is_exact_and_validated() -> None:
     snap = core.snapshot()
     with pytest.raises(RunError, match="lacks"):
         twin.restore({k: v for k, v in snap.items() if k != "weights"})
-    with pytest.raises(RunError, match="expected \\(n, 11\\) and \\(n, 9\\)"):
+    with pytest.raises(RunError, match="expected integer \\(n, 11\\) and \\(n, 9\\)"):
         twin.restore({**snap, "weights": snap["weights"][:, :5]})
     with pytest.raises(RunError, match="tile widths"):
         twin.restore({**snap, "tile_widths": snap["tile_widths"] * 2})
     with pytest.raises(RunError, match="trace_slots"):
         twin.restore({**snap, "trace_slots": snap["trace_slots"] + 1e6})
+    with pytest.raises(RunError, match="distinct slots"):
+        twin.restore({**snap, "trace_slots": np.ones_like(snap["trace_slots"])})
+    with pytest.raises(RunError, match="integer"):
+        twin.restore({**snap, "tile_coords": snap["tile_coords"] + 0.5})

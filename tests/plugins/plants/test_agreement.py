@@ -4,16 +4,17 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-
-from mpmlctl.leo import dynamics, params
 from mpmlctl_plugins.plants.bullet import BulletPlant, BulletPlantConfig
 from mpmlctl_plugins.plants.ideal import IdealPlant, IdealPlantConfig
+
+from mpmlctl.leo import dynamics, params
 
 
 def holding_voltage(q: np.ndarray) -> np.ndarray:
     """Voltages that hold the robot still at ``q`` (gravity compensation), V."""
     fall = dynamics.accelerations(q, np.zeros(4), np.zeros(4))
-    return -(dynamics.mass_matrix(q) @ fall) / params.TORQUE_PER_VOLT
+    volts: np.ndarray = -(dynamics.mass_matrix(q) @ fall) / params.TORQUE_PER_VOLT
+    return volts
 
 
 @pytest.mark.parametrize("friction", ["none", "coulomb", "thermal"])

@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pybullet as pb
 import pytest
+from mpmlctl_plugins.plants.bullet import BulletPlant, BulletPlantConfig
 
 from mpmlctl.conformance import check_plant
 from mpmlctl.contracts import Plant
@@ -12,7 +13,6 @@ from mpmlctl.errors import ActionError, RunError
 from mpmlctl.leo import params
 from mpmlctl.leo.friction import ThermalFriction
 from mpmlctl.registry import load_plugin
-from mpmlctl_plugins.plants.bullet import BulletPlant, BulletPlantConfig
 
 
 def _state(plant: BulletPlant) -> list[tuple[float, float]]:
@@ -30,7 +30,7 @@ def test_registered_and_protocol() -> None:
     try:
         assert isinstance(plant, Plant)
         assert (plant.dt, plant.realtime, plant.teleports) == (0.03, False, True)
-        assert not plant.config.gui
+        assert not BulletPlantConfig().gui
     finally:
         plant.close()
 

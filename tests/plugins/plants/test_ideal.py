@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from mpmlctl_plugins.plants.ideal import IdealPlant, IdealPlantConfig
 
 from mpmlctl.conformance import check_plant
 from mpmlctl.contracts import Plant
@@ -11,7 +12,6 @@ from mpmlctl.errors import ActionError, RunError
 from mpmlctl.leo import dynamics, params
 from mpmlctl.leo.friction import CoulombFriction, ThermalFriction
 from mpmlctl.registry import load_plugin
-from mpmlctl_plugins.plants.ideal import IdealPlant, IdealPlantConfig
 
 
 @pytest.mark.parametrize("friction", ["none", "coulomb", "thermal"])
@@ -40,8 +40,16 @@ def test_step_is_one_rk4_control_step_with_clipping() -> None:
 
 @pytest.mark.parametrize(
     "bad",
-    [np.array([np.nan, 0, 0, 0]), np.array([0, np.inf, 0, 0]), np.array([0, 0, -np.inf, 0]), np.zeros(3),
-     np.zeros((4, 1)), np.zeros(5), "four volts", None],
+    [
+        np.array([np.nan, 0, 0, 0]),
+        np.array([0, np.inf, 0, 0]),
+        np.array([0, 0, -np.inf, 0]),
+        np.zeros(3),
+        np.zeros((4, 1)),
+        np.zeros(5),
+        "four volts",
+        None,
+    ],
     ids=["nan", "inf", "-inf", "short", "column", "long", "text", "none"],
 )
 def test_bad_actions_are_rejected_without_touching_the_state(bad: object) -> None:

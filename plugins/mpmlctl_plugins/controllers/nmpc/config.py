@@ -66,8 +66,8 @@ class NmpcConfig(BaseModel):
     regularization: float = Field(
         1e-6, ge=0.0, description="Levenberg term on the control step du (not on u), 1/V^2."
     )
-    qp_solver: Literal["daqp", "qpoases", "qrqp", "osqp", "hpipm"] = Field(
-        "daqp", description="CasADi conic plugin for the condensed dense QP, name."
+    qp_warm_start: bool = Field(
+        True, description="Start DAQP from the previous step's multipliers (active set), flag."
     )
     qp_max_iter: int = Field(200, ge=1, description="QP solver iteration limit, 1.")
     max_step_ms: float | None = Field(

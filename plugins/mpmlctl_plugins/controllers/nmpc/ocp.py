@@ -6,14 +6,13 @@ States x = (q, qdot) (rad, rad/s), controls u (V), piecewise constant over N int
     s.t.  x_0 = measured state,  x_{k+1} = F(x_k, u_k),  |u_k| <= u_max,
           q_lower <= q_k <= q_upper, |qdot_k| <= rate_max, heel <= x_c(q_k) <= tip   (k = 1..N, soft)
 
-``qp_data`` linearises every interval (one mapped call), condenses the states out (dx = G du + c) and
-returns a dense QP in z = (du, s): N*4 control steps and one slack per node. The right-hand side stays
+``linearization`` evaluates every interval with its sensitivities, the residuals and the constraints
+in one mapped call; ``qp.Condenser`` turns that into a dense QP in the controls. The right-hand side stays
 one function; integrators and their sensitivities are built from calls to it (DESIGN.md section 4).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from typing import Any
 
 import casadi as ca
@@ -196,107 +195,28 @@ def interval_function(rhs: ca.Function, cfg: NmpcConfig) -> ca.Function:
     return _radau_interval(rhs, cfg) if cfg.integrator == "radau" else _rk4_interval(rhs, cfg)
 
 
-@dataclass(frozen=True)
-class QpLayout:
-    """Sizes of the condensed QP."""
+def linearization(rhs: ca.Function, cfg: NmpcConfig) -> ca.Function:
+    """Everything the RTI needs from CasADi at one iterate, in one (compiled) call.
 
-    intervals: int
-    n_du: int
-    n_z: int
-    n_rows: int
-    udot_rows: int
-
-
-def layout(cfg: NmpcConfig) -> QpLayout:
-    n = cfg.intervals
-    udot_rows = n * NU if cfg.udot_max is not None else 0
-    return QpLayout(n, n * NU, n * NU + n, 2 * n * NC + udot_rows, udot_rows)
-
-
-def qp_data(rhs: ca.Function, cfg: NmpcConfig) -> ca.Function:
-    """The RTI linearisation and condensing as one function.
-
-    ``qp_data(x0, h_ref, X, U, u_prev) -> (H, g, A, lba, uba, lbz, ubz, Gx, cx, check)`` with X the
-    (8 x N+1) node states and U the (4 x N) controls of the current iterate, u_prev the last applied
-    control (for the optional rate bound). The QP is in z = (du, s); the node states move by
-    dX = Gx du + cx. ``check`` is a sum of every output: non-finite iff some output is.
+    ``linearize(X, U, h_ref) -> (Xn, S, R, Rjac, C, Cjac)`` with X the (8 x N+1) node states and U the
+    (4 x N) controls: Xn (8 x N) the integrated interval ends, S (8 x 12N) their sensitivities
+    [A_k B_k], and the residuals R (7 x N), path constraints C (9 x N) and their state Jacobians
+    (7 x 8N, 9 x 8N) at the nodes 1..N (node 0 is the fixed measured state).
     """
-    lay = layout(cfg)
     n = cfg.intervals
-    T = cfg.interval_s
-    x0 = ca.MX.sym("x0", NX)
-    href = ca.MX.sym("h_ref")
     X = ca.MX.sym("X", NX, n + 1)
     U = ca.MX.sym("U", NU, n)
-    uprev = ca.MX.sym("u_prev", NU)
-
-    mapped = interval_function(rhs, cfg).map(n)
-    Xn, Sens = mapped(X[:, :n], U)
-    res = residuals(cfg).map(n)
-    R, Rjac = res(X[:, 1:], ca.repmat(href, 1, n))
+    href = ca.MX.sym("h_ref")
+    Xn, S = interval_function(rhs, cfg).map(n)(X[:, :n], U)
+    R, Rjac = residuals(cfg).map(n)(X[:, 1:], ca.repmat(href, 1, n))
     C, Cjac = path_constraints().map(n)(X[:, 1:])
-    lower, upper = constraint_bounds(cfg)
-    scale = ca.DM(1.0 / CONSTRAINT_SCALE)
-
-    G: Any = ca.MX(NX, lay.n_du)  # structurally zero: dx_0 does not depend on du
-    cvec: Any = x0 - X[:, 0]
-    Gs, cs, L_rows, r_rows, A_rows, lba, uba = [G], [cvec], [], [], [], [], []
-    for k in range(n):
-        Sk = Sens[:, k * (NX + NU) : (k + 1) * (NX + NU)]
-        Ak, Bk = Sk[:, :NX], Sk[:, NX:]
-        select = ca.DM(NU, lay.n_du)
-        for j in range(NU):
-            select[j, k * NU + j] = 1.0
-        G = Ak @ G + Bk @ select
-        cvec = Ak @ cvec + Xn[:, k] - X[:, k + 1]
-        Gs.append(G)
-        cs.append(cvec)
-        weight = T if k < n - 1 else T / 2  # trapezoid over nodes 1..N (node 0 is fixed)
-        Ck = Rjac[:, k * NX : (k + 1) * NX]
-        L_rows.append(np.sqrt(weight) * (Ck @ G))
-        r_rows.append(np.sqrt(weight) * (R[:, k] + Ck @ cvec))
-        Jk = Cjac[:, k * NX : (k + 1) * NX]
-        rows = scale * (Jk @ G)
-        value = C[:, k] + Jk @ cvec
-        slack = ca.DM(NC, n)
-        slack[:, k] = 1.0
-        A_rows += [ca.horzcat(rows, slack), ca.horzcat(rows, -slack)]
-        lba += [scale * (ca.DM(lower) - value), -ca.inf * ca.DM.ones(NC)]
-        uba += [ca.inf * ca.DM.ones(NC), scale * (ca.DM(upper) - value)]
-    if cfg.udot_max is not None:
-        diff = ca.DM(lay.udot_rows, lay.n_du)
-        for i in range(lay.udot_rows):
-            diff[i, i] = 1.0
-            if i >= NU:
-                diff[i, i - NU] = -1.0
-        Uflat = ca.vec(U)
-        current = diff @ Uflat - ca.vertcat(uprev, ca.DM.zeros(lay.udot_rows - NU))
-        limit = ca.vertcat(
-            cfg.udot_max * cfg.control_period * ca.DM.ones(NU), cfg.udot_max * T * ca.DM.ones(lay.udot_rows - NU)
-        )
-        A_rows.append(ca.horzcat(diff, ca.DM(lay.udot_rows, n)))
-        lba.append(-limit - current)
-        uba.append(limit - current)
-
-    L = ca.vertcat(*L_rows)
-    r0 = ca.vertcat(*r_rows)
-    H = ca.diagcat(L.T @ L + cfg.regularization * ca.DM.eye(lay.n_du), cfg.slack_l2 * ca.DM.eye(n))
-    g = ca.vertcat(L.T @ r0, cfg.slack_l1 * ca.DM.ones(n))
-    Amat = ca.vertcat(*A_rows)
-    Uflat = ca.vec(U)
-    lbz = ca.vertcat(-cfg.u_max - Uflat, ca.DM.zeros(n))
-    ubz = ca.vertcat(cfg.u_max - Uflat, ca.inf * ca.DM.ones(n))
-    Gx = ca.vertcat(*Gs)
-    cx = ca.vertcat(*cs)
-    finite_parts = [H, g, Amat, Gx, cx, r0]
-    check = sum(ca.sum1(ca.sum2(p)) for p in finite_parts)
-    outputs = [H, g, Amat, ca.vertcat(*lba), ca.vertcat(*uba), lbz, ubz, Gx, cx, check]
+    outputs = [Xn, S, R, Rjac, C, Cjac]
     return ca.Function(
-        "nmpc_qp_data",
-        [x0, href, X, U, uprev],
+        "nmpc_linearize",
+        [X, U, href],
         [ca.densify(o) for o in outputs],
-        ["x0", "h_ref", "X", "U", "u_prev"],
-        ["H", "g", "A", "lba", "uba", "lbz", "ubz", "Gx", "cx", "check"],
+        ["X", "U", "h_ref"],
+        ["Xn", "S", "R", "Rjac", "C", "Cjac"],
     )
 
 

@@ -11,6 +11,7 @@ from __future__ import annotations
 import contextlib
 import logging
 import select
+import termios
 import time
 from collections.abc import Callable, Mapping, Sequence
 from typing import Any
@@ -120,8 +121,9 @@ class ServoBus:
         self.last_transaction = time.monotonic()
         try:
             return fn(self._port, *args)
-        except (OSError, serial.SerialException, TypeError, IndexError) as exc:
-            # TypeError/IndexError: the SDK indexes into a reply cut short by a vanished port.
+        except (OSError, termios.error, serial.SerialException, TypeError, IndexError) as exc:
+            # termios.error: the tty vanished under pyserial's flush; TypeError/IndexError: the SDK
+            # indexes into a reply cut short by a vanished port.
             self.stats["port_errors"] += 1
             log.warning("servo port %s: %s", self.port_name, exc)
             self._reopen()

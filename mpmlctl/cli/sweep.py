@@ -1,0 +1,112 @@
+"""``mpmlctl sweep``: a grid of training runs over learners, exploration noise, seeds and profile keys."""
+
+from __future__ import annotations
+
+import math
+import os
+import time
+from pathlib import Path
+
+import typer
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+from rich.table import Table
+
+from mpmlctl.cli.app import JSON_OPTION, SET_OPTION, app, command, console, print_json
+from mpmlctl.errors import ConfigError
+from mpmlctl.profiles import load_profile
+from mpmlctl.sweep import SIGMA_KEY, Counts, Sweep, parse_grid, run_local
+
+
+def _csv(text: str | None) -> list[str]:
+    return [v.strip() for v in (text or "").split(",") if v.strip()]
+
+
+def _fmt(mean: float, half: float) -> str:
+    if math.isnan(mean):
+        return "-"
+    return f"{mean:.1f}" + ("" if math.isnan(half) else f" ±{half:.1f}")
+
+
+def print_summary(folder: Path, json_out: bool) -> None:
+    from mpmlctl.sweep_summary import figure, summarize
+
+    points = summarize(folder)
+    png = figure(points, folder / "safety.png")
+    if json_out:
+        print_json([{"profile": p.profile, "values": p.values, "seeds_done": p.seeds_done,
+                     "seeds_failed": p.seeds_failed, "falls": p.falls.mean, "falls_ci95": p.falls.half_width,
+                     "violations": p.violations.mean, "violations_ci95": p.violations.half_width}
+                    for p in points])
+        return
+    table = Table(title=f"Sweep {folder}: falls and constraint violations summed over learning episodes")
+    for column in ("grid point", "learner", "sigma", "seeds done", "failed", "falls", "violations", "steps"):
+        table.add_column(column, justify="left" if column in ("grid point", "learner") else "right")
+    for p in sorted(points, key=lambda p: (p.learner, p.sigma, p.profile)):
+        table.add_row(p.profile, p.learner or "-", "-" if math.isnan(p.sigma) else f"{p.sigma:g}", str(p.seeds_done),
+                      str(p.seeds_failed), _fmt(p.falls.mean, p.falls.half_width),
+                      _fmt(p.violations.mean, p.violations.half_width), f"{p.steps.mean:.0f}")
+    console.print(table)
+    console.print(f"± is the 95% confidence half width over seeds; figure: {png}; Table I: mpmlctl eval {folder / 'runs'}")
+
+
+@app.command("sweep")
+@command
+def sweep_command(
+    profile: str | None = typer.Option(None, "--profile", "-p", help="Base profile of every cell."),
+    learners: str | None = typer.Option(None, "--learners", help="Learner plugins, e.g. cal,mpml,dpg."),
+    sigma: str | None = typer.Option(None, "--sigma", help=f"Exploration noise values ({SIGMA_KEY}), e.g. 0.005,0.1."),
+    grid: list[str] = typer.Option([], "--grid", help="Another axis: section.key=v1,v2 (repeatable)."),
+    seeds: int = typer.Option(10, "--seeds", min=1, help="Seeds 0..N-1 per grid point."),
+    steps: int | None = typer.Option(None, "--steps", min=1, help="Learning steps per cell (default: profile's)."),
+    overrides: list[str] = SET_OPTION,
+    executor: str = typer.Option("local", "--executor", help="local (process pool) or ray."),
+    address: str | None = typer.Option(None, "--address", help="Ray cluster: auto or ray://host:port."),
+    jobs: int = typer.Option(os.cpu_count() or 1, "--jobs", min=1, help="Cells at a time (local: processes)."),
+    retries: int = typer.Option(2, "--retries", min=0, help="Retries of a killed or crashed cell."),
+    out: Path | None = typer.Option(None, "--out", help="Sweep folder (default: sweeps/<profile>)."),
+    summary: Path | None = typer.Option(None, "--summary", help="Only print the summary of this sweep folder."),
+    json_out: bool = JSON_OPTION,
+) -> None:
+    """Train every cell of a grid (learner x sigma x seed x --grid), then print the safety summary."""
+    if summary is not None:
+        print_summary(summary, json_out)
+        return
+    if profile is None:
+        raise ConfigError("sweep needs --profile NAME (or --summary DIR)")
+    if executor not in ("local", "ray"):
+        raise ConfigError(f"--executor '{executor}': expected local or ray")
+    base = load_profile(profile, overrides)
+    axes: dict[str, list[str]] = {}
+    if learners:
+        axes["learner.plugin"] = _csv(learners)
+    if sigma:
+        axes[SIGMA_KEY] = _csv(sigma)
+    axes.update(parse_grid(grid))
+    if base.learner is None and "learner.plugin" not in axes:
+        raise ConfigError(f"profile '{base.name}' has no learner; give --learners or a profile with [learner]")
+    sweep = Sweep(out or Path("sweeps") / base.name, base, axes, seeds, steps or base.training.steps)
+    sweep.prepare()
+    total = len(sweep.cells) * sweep.steps
+    with Progress(TextColumn("[bold]sweep"), BarColumn(), MofNCompleteColumn(),
+                  TextColumn("{task.fields[cells]}"), TextColumn("{task.fields[rate]:>7.0f} steps/s"),
+                  TimeRemainingColumn(), console=console) as bar:
+        task = bar.add_task("sweep", total=total, cells="", rate=0.0)
+        start, first = time.monotonic(), None
+
+        def show(c: Counts) -> None:
+            nonlocal first
+            first = c.steps if first is None else first
+            rate = (c.steps - first) / max(time.monotonic() - start, 1e-9)
+            bar.update(task, completed=c.steps, rate=rate,
+                       cells=f"cells {c.done}/{len(sweep.cells)} done, {c.running} running, {c.failed} failed")
+
+        if executor == "ray":
+            from mpmlctl.sweep_ray import run_ray
+
+            result = run_ray(sweep, address, jobs, retries, show)
+        else:
+            result = run_local(sweep, jobs, retries, show)
+        show(result)
+    print_summary(sweep.folder, json_out)
+    if result.failed:
+        raise typer.Exit(1)

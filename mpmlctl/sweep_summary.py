@@ -1,0 +1,91 @@
+"""The safety summary of a sweep (paper Fig. 4): falls and NMPC constraint violations accumulated over
+the learning episodes of each cell, mean and 95% confidence interval over seeds, per learner x sigma."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from mpmlctl.evaluation import Cell as Stat  # noqa: E402
+from mpmlctl.evaluation import cell as stat  # noqa: E402
+from mpmlctl.runs import read_csv  # noqa: E402
+from mpmlctl.sweep import SIGMA_KEY, load_status, load_sweep  # noqa: E402
+
+
+@dataclass
+class GridPoint:
+    profile: str
+    values: dict[str, str]
+    seeds_done: int
+    seeds_failed: int
+    falls: Stat
+    violations: Stat
+    steps: Stat
+
+    @property
+    def learner(self) -> str:
+        return self.values.get("learner.plugin", "")
+
+    @property
+    def sigma(self) -> float:
+        return float(self.values.get(SIGMA_KEY, "nan"))
+
+
+def summarize(folder: Path) -> list[GridPoint]:
+    manifest = load_sweep(folder)
+    status = load_status(folder)
+    by_profile: dict[str, list[dict[str, Any]]] = {}
+    for c in manifest["cells"]:
+        by_profile.setdefault(c["profile"], []).append(c)
+    points = []
+    for profile, cells in by_profile.items():
+        falls, violations, steps, failed = [], [], [], 0
+        for c in cells:
+            run = folder / "runs" / profile / f"s{c['seed']}"
+            if (run / "final" / "meta.json").is_file():
+                rows = read_csv(run / "final" / "episodes.csv")
+                falls.append(float(sum(int(r["falls"]) for r in rows)))
+                violations.append(float(sum(int(r["violations"]) for r in rows)))
+                steps.append(float(rows[-1]["step"]) if rows else 0.0)
+            elif status.get(f"{profile}/s{c['seed']}", {}).get("state") == "failed":
+                failed += 1
+        values = {"learner.plugin": str(manifest["base"].get("learner", {}).get("plugin", ""))}
+        values.update(dict(v.split("=", 1) for v in cells[0]["overrides"]))
+        points.append(GridPoint(profile, values, len(falls), failed, stat(falls), stat(violations), stat(steps)))
+    return points
+
+
+def figure(points: list[GridPoint], path: Path) -> Path:
+    fig, axes = plt.subplots(2, 1, figsize=(6.5, 6), sharex=True)
+    learners = sorted({p.learner for p in points})
+    for i, learner in enumerate(learners):
+        mine = sorted((p for p in points if p.learner == learner and not math.isnan(p.sigma)), key=lambda p: p.sigma)
+        if not mine:
+            continue
+        sigma = np.array([p.sigma for p in mine])
+        for ax, attr in zip(axes, ("falls", "violations"), strict=True):
+            cells = [getattr(p, attr) for p in mine]
+            mean = np.array([c.mean for c in cells])
+            half = np.nan_to_num(np.array([c.half_width for c in cells]))
+            ax.plot(sigma, mean, marker="o", color=f"C{i}", label=learner.upper())
+            ax.fill_between(sigma, np.maximum(mean - half, 0), mean + half, color=f"C{i}", alpha=0.2, linewidth=0)
+    for ax, label in zip(axes, ("falls", "constraint violations"), strict=True):
+        ax.set_xscale("log")
+        ax.set_ylabel(f"{label}\n(sum over learning)")
+        ax.grid(alpha=0.3, which="both")
+    axes[0].legend()
+    axes[0].set_title("Safety during learning against exploration noise (mean, 95% CI over seeds)")
+    axes[1].set_xlabel("exploration noise σ (fraction of 10.7745 V)")
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path

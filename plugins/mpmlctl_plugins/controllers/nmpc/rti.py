@@ -1,0 +1,115 @@
+"""Gauss-Newton real-time iteration (RTI) on the condensed multiple-shooting QP.
+
+Per control step: linearise every interval at the current iterate (one compiled call), condense,
+solve one QP with the measured x0 and h_ref (feedback), take the full step, then shift the plan by
+one control period for the next step (preparation). ``reset`` runs a few iterations without shift.
+"""
+
+from __future__ import annotations
+
+import functools
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+from mpmlctl.contracts import FloatArray, State
+from mpmlctl.leo.dynamics import leo_rhs
+from mpmlctl_plugins.controllers.nmpc import ocp
+from mpmlctl_plugins.controllers.nmpc.codegen import NativeFunction, native
+from mpmlctl_plugins.controllers.nmpc.config import NmpcConfig
+from mpmlctl_plugins.controllers.nmpc.qp import Condenser, QpSolver
+
+NX, NU = ocp.NX, ocp.NU
+
+
+@dataclass(frozen=True)
+class StepReport:
+    """What one iteration did."""
+
+    success: bool
+    qp_iter: int
+    step_norm: float
+    """max |du| of the QP step, V (0 on failure)."""
+    defect: float
+    """max |x_{k+1} - F(x_k, u_k)| of the iterate before the step (shooting gaps), rad or rad/s."""
+
+
+@functools.lru_cache(maxsize=8)
+def machinery(cfg: NmpcConfig) -> tuple[ca.Function, NativeFunction, bool]:
+    """The idealized right-hand side and the compiled linearisation, built once per process and config."""
+    rhs = leo_rhs()
+    linearize, compiled = native(ocp.linearization(rhs, cfg), cfg.compile)
+    return rhs, linearize, compiled
+
+
+class Rti:
+    """The iterate (node states X (N+1, 8), controls U (N, 4)) and the machinery to improve it."""
+
+    def __init__(self, cfg: NmpcConfig) -> None:
+        self.cfg = cfg
+        self.n = cfg.intervals
+        self.rhs, self.linearize, self.compiled = machinery(cfg)
+        self.condenser = Condenser(cfg)
+        self.qp = QpSolver(cfg, self.condenser.n_z, self.condenser.n_rows)
+        self.X = np.zeros((self.n + 1, NX))
+        self.U = np.zeros((self.n, NU))
+        self.u_prev = np.zeros(NU)
+        self._href = np.zeros(1)
+        self.theta = cfg.control_period / cfg.interval_s if cfg.shift == "interpolate" else 0.0
+
+    def initialize(self, x0: FloatArray) -> None:
+        """A cold iterate: every node at x0, every control at the voltage holding x0 still."""
+        self.X[:] = x0
+        hold = ocp.hold_voltage(self.rhs, x0)
+        if not np.all(np.isfinite(hold)):
+            hold = np.zeros(NU)
+        self.U[:] = np.clip(hold, -self.cfg.u_max, self.cfg.u_max)
+        self.u_prev[:] = self.U[0]
+        self.qp.reset()
+
+    def iterate(self, x0: FloatArray, h_ref: float) -> StepReport:
+        """One Gauss-Newton SQP iteration with the full step; the iterate is unchanged on failure."""
+        self._href[0] = h_ref
+        lin = self.linearize(self.X.ravel(), self.U.ravel(), self._href)
+        qp = self.condenser.condense(x0, self.X, self.U, self.u_prev, lin)
+        defect = float(np.max(np.abs(lin[0].reshape(self.n, NX) - self.X[1:])))
+        if not (np.isfinite(qp.H).all() and np.isfinite(qp.g).all() and np.isfinite(qp.A).all()):
+            self.qp.reset()
+            return StepReport(False, 0, 0.0, defect)
+        result = self.qp.solve(qp)
+        if not result.success:
+            return StepReport(False, result.iterations, 0.0, defect)
+        du = result.z[: self.condenser.n_du]
+        dX = (qp.G @ du) + qp.c
+        X_new = self.X + dX
+        U_new = self.U + du.reshape(self.n, NU)
+        if not (np.isfinite(X_new).all() and np.isfinite(U_new).all()):
+            self.qp.reset()
+            return StepReport(False, result.iterations, 0.0, defect)
+        self.X[:] = X_new
+        np.clip(U_new, -self.cfg.u_max, self.cfg.u_max, out=self.U)
+        return StepReport(True, result.iterations, float(np.max(np.abs(du))), defect)
+
+    def shift(self) -> None:
+        """Move the plan forward by one control period (linear interpolation between nodes)."""
+        t = self.theta
+        if t == 0.0:
+            return
+        self.X[:-1] += t * (self.X[1:] - self.X[:-1])
+        self.U[:-1] += t * (self.U[1:] - self.U[:-1])
+
+    def snapshot(self) -> State:
+        return {"X": self.X.copy(), "U": self.U.copy(), "u_prev": self.u_prev.copy(), **self._dual_state()}
+
+    def _dual_state(self) -> State:
+        dual = self.qp.dual
+        return {"dual": np.zeros(0) if dual is None else dual.copy()}
+
+    def restore(self, state: State) -> None:
+        self.X[:] = state["X"]
+        self.U[:] = state["U"]
+        self.u_prev[:] = state["u_prev"]
+        dual = np.asarray(state["dual"], dtype=float)
+        self.qp.dual = dual.copy() if dual.size else None
+

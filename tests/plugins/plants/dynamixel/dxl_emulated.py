@@ -1,0 +1,123 @@
+"""Test support: the emulator in a child process (its own GIL, like ``mpmlctl emulate``), driven over a pipe by the tests.
+
+The plant under test talks to it through the real pty; the pipe only lets a test look into the
+emulated control tables and trigger port faults.
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+from collections.abc import Callable, Sequence
+from multiprocessing.connection import Connection
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from mpmlctl.emulator import Emulator, FaultConfig, ServoSpec, pybullet_plant
+from mpmlctl.emulator import control_table as ct
+from mpmlctl_plugins.plants.dynamixel import DynamixelConfig
+
+STANDING = np.array([0.458644, -1.19249, 1.03384, -0.191774])
+
+
+def _child(
+    specs: Sequence[ServoSpec],
+    link: Path,
+    faults: dict[str, Any],
+    initial_q: Sequence[float],
+    conn: Connection,
+) -> None:
+    emulator = Emulator(
+        specs,
+        plant=pybullet_plant({"friction": "thermal"}),
+        link=link,
+        faults=FaultConfig(**faults),
+        initial_q=initial_q,
+    )
+    emulator.start()
+    conn.send("ready")
+    try:
+        while True:
+            if not conn.poll(0.02):
+                continue
+            command, *args = conn.recv()
+            if command == "stop":
+                break
+            with emulator.lock:
+                if command == "torque":
+                    conn.send({i: s.torque_enabled for i, s in emulator.servos.items()})
+                elif command == "get":
+                    servo_id, name = args
+                    conn.send(emulator.servos[servo_id].get(ct.BY_NAME[name]))
+                elif command == "packets":
+                    conn.send(emulator.packets)
+                elif command == "mute":
+                    emulator.faults.mute()
+                    conn.send(None)
+                elif command == "vanish":
+                    emulator.faults.vanish()
+                    conn.send(None)
+                elif command == "faults":
+                    conn.send((emulator.faults.dropped, emulator.faults.corrupted))
+    finally:
+        emulator.stop()
+
+
+class EmulatorProcess:
+    def __init__(self, conn: Connection, process: mp.process.BaseProcess, port: str) -> None:
+        self.conn = conn
+        self.process = process
+        self.port = port
+
+    def ask(self, *command: Any) -> Any:
+        self.conn.send(command)
+        return self.conn.recv()
+
+    def torque(self) -> dict[int, bool]:
+        result: dict[int, bool] = self.ask("torque")
+        return result
+
+    def stop(self) -> None:
+        if self.process.is_alive():
+            self.conn.send(("stop",))
+            self.process.join(timeout=5)
+        if self.process.is_alive():
+            self.process.kill()
+
+
+Launcher = Callable[..., EmulatorProcess]
+
+
+def launcher(tmp_path: Path, started: list[EmulatorProcess]) -> Launcher:
+    def start(
+        specs: Sequence[ServoSpec] | None = None,
+        faults: dict[str, Any] | None = None,
+        initial_q: Sequence[float] = tuple(STANDING),
+    ) -> EmulatorProcess:
+        link = tmp_path / f"ttyDXL{len(started)}"
+        ours, theirs = mp.Pipe()
+        chosen = list(specs if specs is not None else DynamixelConfig().servo_specs())
+        process = mp.get_context("fork").Process(
+            target=_child, args=(chosen, link, faults or {}, initial_q, theirs), daemon=True
+        )
+        process.start()
+        if not ours.poll(20):
+            process.kill()
+            raise RuntimeError("the emulator process did not start")
+        assert ours.recv() == "ready"
+        emu = EmulatorProcess(ours, process, str(link))
+        started.append(emu)
+        return emu
+
+    return start
+
+
+def fast_config(port: str, **overrides: Any) -> DynamixelConfig:
+    """Defaults, with a short reset ramp so that tests starting at the pose settle quickly."""
+    return DynamixelConfig(port=port, reset_ramp_s=0.3, **overrides)
+
+
+def hold(q: np.ndarray, qdot: np.ndarray, target: np.ndarray = STANDING) -> np.ndarray:
+    """A stiff joint PD: a stand-in for the NMPC that keeps Leo near the standing pose."""
+    return np.clip(40.0 * (target - q) - 0.5 * qdot, -10.0, 10.0)

@@ -1,0 +1,110 @@
+"""Safety of the Dynamixel plant, read back from the emulated control tables over the real pty."""
+
+from __future__ import annotations
+
+import os
+import signal
+import threading
+import time
+
+import numpy as np
+import pytest
+from dxl_emulated import STANDING, Launcher, fast_config, hold
+
+from mpmlctl.errors import HardwareError
+from mpmlctl_plugins.plants.dynamixel import DynamixelPlant
+
+
+def test_sigint_mid_episode_switches_torque_off(launch: Launcher) -> None:
+    emu = launch()
+    plant = DynamixelPlant(fast_config(emu.port))
+    with pytest.raises(KeyboardInterrupt), plant:
+        obs = plant.reset(STANDING)
+        assert all(emu.torque().values())
+        timer = threading.Timer(0.3, os.kill, (os.getpid(), signal.SIGINT))
+        timer.start()
+        for _ in range(100):
+            obs = plant.step(hold(obs.q, obs.qdot))
+        pytest.fail("SIGINT did not interrupt the episode")
+    assert not any(emu.torque().values())
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # handler restored
+
+
+def test_silence_on_the_bus_stops_within_the_loss_timeout(launch: Launcher) -> None:
+    emu = launch()
+    with DynamixelPlant(fast_config(emu.port, comm_loss_timeout=0.1)) as plant:
+        obs = plant.reset(STANDING)
+        for _ in range(5):
+            obs = plant.step(hold(obs.q, obs.qdot))
+        emu.ask("mute")  # the servos still obey, but no status packet comes back
+        muted = time.monotonic()
+        with pytest.raises(HardwareError, match=r"communication lost for .* torque switched off"):
+            for _ in range(20):
+                obs = plant.step(hold(obs.q, obs.qdot))
+        took = time.monotonic() - muted
+        assert took < 0.1 + 0.03 + 0.1  # loss timeout + one period + one attempt and the torque-off writes
+        assert not any(emu.torque().values())  # the broadcast torque off reached the servos
+        with pytest.raises(HardwareError, match="stopped earlier"):
+            plant.step(np.zeros(4))
+
+
+def test_a_vanished_port_is_a_hardware_error(launch: Launcher) -> None:
+    emu = launch()
+    with DynamixelPlant(fast_config(emu.port)) as plant:
+        obs = plant.reset(STANDING)
+        emu.ask("vanish")
+        start = time.monotonic()
+        with pytest.raises(HardwareError, match="communication lost"):
+            for _ in range(20):
+                obs = plant.step(hold(obs.q, obs.qdot))
+        assert time.monotonic() - start < 0.5
+        assert plant.stats["port_errors"] > 0
+
+
+def test_a_fall_switches_torque_off(launch: Launcher) -> None:
+    emu = launch()
+    with DynamixelPlant(fast_config(emu.port)) as plant:
+        plant.reset(STANDING)
+        with pytest.raises(HardwareError, match=r"fall: torso pitch .* torque switched off"):
+            for _ in range(200):
+                plant.step(np.zeros(4))  # unpowered, Leo tips over
+        assert not any(emu.torque().values())
+
+
+def test_a_joint_outside_its_bounds_stops(launch: Launcher) -> None:
+    emu = launch()
+    narrow = (STANDING[1] - 0.3, STANDING[1] + 0.01)
+    q_min = (-1.67, narrow[0], -0.71, -3.1)
+    q_max = (1.55, narrow[1], 2.63, 0.46)
+    with DynamixelPlant(fast_config(emu.port, q_min=q_min, q_max=q_max)) as plant:
+        obs = plant.reset(STANDING)
+        with pytest.raises(HardwareError, match=r"knee angle .* outside its bounds"):
+            for _ in range(100):
+                obs = plant.step(hold(obs.q, obs.qdot, STANDING + np.array([0.0, 0.3, 0.0, 0.0])))
+        assert not any(emu.torque().values())
+
+
+def test_an_overheated_servo_stops(launch: Launcher) -> None:
+    emu = launch()
+    with DynamixelPlant(fast_config(emu.port, temperature_limit=10.0)) as plant:
+        with pytest.raises(HardwareError, match=r"degC, above the limit of 10.0 degC"):
+            plant.reset(STANDING)
+        assert not any(emu.torque().values())
+
+
+def test_corrupt_and_dropped_replies_are_survived_counted_and_never_stale(launch: Launcher) -> None:
+    emu = launch(faults={"corrupt_probability": 0.01, "drop_probability": 0.05, "seed": 3})
+    with DynamixelPlant(fast_config(emu.port)) as plant:
+        obs = plant.reset(STANDING)
+        times = [obs.time]
+        for _ in range(120):
+            obs = plant.step(hold(obs.q, obs.qdot))
+            times.append(obs.time)
+        stats = dict(plant.stats)
+    dropped, corrupted = emu.ask("faults")
+    assert dropped > 0 and corrupted > 0
+    assert stats["dropped_replies"] >= 1 and stats["corrupt_packets"] >= 1
+    # the plant sees at most the injected faults: an attempt stops at its first bad reply
+    assert stats["dropped_replies"] + stats["corrupt_packets"] <= dropped + corrupted
+    assert stats["retries"] >= stats["dropped_replies"] + stats["corrupt_packets"] - 1
+    assert np.all(np.diff(times) > 0.0)  # each observation is a fresh read
