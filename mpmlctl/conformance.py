@@ -24,7 +24,7 @@ def _require(condition: bool, who: str, what: str) -> None:
         raise AssertionError(f"{who}: {what}")
 
 
-def _build(cls: type, group: Group, config: BaseModel | None) -> Any:
+def _build(cls: type[Any], group: Group, config: BaseModel | None) -> Any:
     who = getattr(cls, "__name__", repr(cls))
     problems = protocol_problems(cls, group)
     _require(not problems, who, "; ".join(problems))
@@ -54,13 +54,16 @@ def _check_state(state: object, who: str) -> State:
     return state
 
 
-def check_plant(cls: type, config: BaseModel | None = None) -> None:
+def check_plant(cls: type[Any], config: BaseModel | None = None) -> None:
     """Reset, step, action validation, snapshot and close of a simulated or real plant."""
     who = f"plant {cls.__name__}"
     plant = _build(cls, "plants", config)
     try:
-        _require(plant.dt > 0 and isinstance(plant.realtime, bool) and isinstance(plant.teleports, bool), who,
-                 "dt > 0, realtime and teleports (bool) are required attributes")
+        _require(
+            plant.dt > 0 and isinstance(plant.realtime, bool) and isinstance(plant.teleports, bool),
+            who,
+            "dt > 0, realtime and teleports (bool) are required attributes",
+        )
         obs = _check_observation(plant.reset(params.STANDING.copy()), who)
         _require(obs.time == 0.0, who, "reset() must start the episode clock at 0")
         if plant.teleports:
@@ -86,7 +89,7 @@ def _observation(q: FloatArray, time: float = 0.0) -> Observation:
     return Observation(q=q.copy(), qdot=np.zeros(N), temperature=params.AMBIENT_TEMPERATURE, time=time)
 
 
-def check_controller(cls: type, config: BaseModel | None = None) -> None:
+def check_controller(cls: type[Any], config: BaseModel | None = None) -> None:
     """Finite bounded actions, determinism, info counters and snapshot/restore of a controller."""
     who = f"controller {cls.__name__}"
     first, second = _build(cls, "controllers", config), _build(cls, "controllers", config)
@@ -104,11 +107,14 @@ def check_controller(cls: type, config: BaseModel | None = None) -> None:
     later = _observation(params.STANDING, params.CONTROL_PERIOD)
     expected = first.act(later, params.H_LOW)
     second.restore(state)
-    _require(np.array_equal(second.act(later, params.H_LOW), expected), who,
-             "restore(snapshot()) must reproduce the next action exactly")
+    _require(
+        np.array_equal(second.act(later, params.H_LOW), expected),
+        who,
+        "restore(snapshot()) must reproduce the next action exactly",
+    )
 
 
-def check_learner(cls: type, config: BaseModel | None = None) -> None:
+def check_learner(cls: type[Any], config: BaseModel | None = None) -> None:
     """Actions, exploration, updates and exact snapshot/restore of a learner."""
     who = f"learner {cls.__name__}"
     learner = _build(cls, "learners", config)
@@ -128,5 +134,8 @@ def check_learner(cls: type, config: BaseModel | None = None) -> None:
     twin = _build(cls, "learners", config)
     twin.restore(state)
     twin.update(step)
-    _require(np.array_equal(twin.act(nxt, params.H_LOW, u0, None), after), who,
-             "restore(snapshot()) then the same update must reproduce the greedy action exactly")
+    _require(
+        np.array_equal(twin.act(nxt, params.H_LOW, u0, None), after),
+        who,
+        "restore(snapshot()) then the same update must reproduce the greedy action exactly",
+    )

@@ -133,9 +133,7 @@ class Learner(Protocol):
         """Start of an episode: clear traces and exploration noise."""
         ...
 
-    def act(
-        self, obs: Observation, h_ref: float, u_nominal: FloatArray, rng: np.random.Generator | None
-    ) -> FloatArray:
+    def act(self, obs: Observation, h_ref: float, u_nominal: FloatArray, rng: np.random.Generator | None) -> FloatArray:
         """The learner's action (V, shape (4,)); ``rng`` None means greedy (no exploration)."""
         ...
 

@@ -121,7 +121,7 @@ class Loop:
             if learn and pending is not None and self.learner is not None:
                 self.learner.update(pending)  # after the command has left: never delays it
             outcome = task.step(next_obs)
-            q_ideal = self.predict(obs.x, u_nom)[: N_JOINTS]
+            q_ideal = self.predict(obs.x, u_nom)[:N_JOINTS]
             mismatch = float(np.linalg.norm(next_obs.q - q_ideal))
             self._account(result, k, next_obs, outcome, mismatch)
             if result.trajectory is not None:
@@ -131,7 +131,9 @@ class Loop:
             next_h_ref = outcome.h_ref_next
             next_u_nom = np.zeros(N_JOINTS) if outcome.failed else self.nominal(next_obs, next_h_ref)
             next_a = np.zeros(N_JOINTS) if outcome.failed else self.learned(next_obs, next_h_ref, next_u_nom, rng)
-            pending = Transition(obs, h_ref, a, u_nom, next_obs, next_h_ref, next_a, outcome.cost, mismatch, outcome.failed)
+            pending = Transition(
+                obs, h_ref, a, u_nom, next_obs, next_h_ref, next_a, outcome.cost, mismatch, outcome.failed
+            )
             obs, h_ref, u_nom, a = next_obs, next_h_ref, next_u_nom, next_a
             if last:
                 break
@@ -157,9 +159,21 @@ class Loop:
             result.fallbacks += int(self.controller.info.get("fallback", 0.0))
 
 
-def _row(obs: Observation, h_ref: float, u_nom: FloatArray, a: FloatArray, u: FloatArray, cost: float,
-         mismatch: float) -> list[float]:
+def _row(
+    obs: Observation, h_ref: float, u_nom: FloatArray, a: FloatArray, u: FloatArray, cost: float, mismatch: float
+) -> list[float]:
     from mpmlctl.leo.kinematics import root_height
 
-    return [obs.time, *obs.q, *obs.qdot, float(root_height(obs.q)), h_ref, *u_nom, *a, *u, cost, mismatch,
-            obs.temperature]
+    return [
+        obs.time,
+        *obs.q,
+        *obs.qdot,
+        float(root_height(obs.q)),
+        h_ref,
+        *u_nom,
+        *a,
+        *u,
+        cost,
+        mismatch,
+        obs.temperature,
+    ]

@@ -54,10 +54,14 @@ class Evaluated:
         """One run's figure: the mean over its episodes (of the matching start pose for L and E)."""
         up, low = self.per_pose(0), self.per_pose(1)
         pick = {
-            "L_u": [e.cost_to_switch for e in up], "L_l": [e.cost_to_switch for e in low],
-            "E_u": [e.mismatch_to_switch for e in up], "E_l": [e.mismatch_to_switch for e in low],
-            "squats": [e.squats for e in self.episodes], "rmse": [e.rmse for e in self.episodes],
-            "falls": [float(e.falls) for e in self.episodes], "violations": [float(e.violations) for e in self.episodes],
+            "L_u": [e.cost_to_switch for e in up],
+            "L_l": [e.cost_to_switch for e in low],
+            "E_u": [e.mismatch_to_switch for e in up],
+            "E_l": [e.mismatch_to_switch for e in low],
+            "squats": [e.squats for e in self.episodes],
+            "rmse": [e.rmse for e in self.episodes],
+            "falls": [float(e.falls) for e in self.episodes],
+            "violations": [float(e.violations) for e in self.episodes],
         }[key]
         return float(np.mean(pick)) if pick else math.nan
 
@@ -88,8 +92,10 @@ def spec_for_path(path: Path) -> Spec:
     if path.is_file():
         return Spec("policy", str(path))
     if path.is_dir():
-        raise RunError(f"'{path}' is neither a run folder (no run.json) nor a policy file; give one made by"
-                       " 'mpmlctl train' or 'mpmlctl export'")
+        raise RunError(
+            f"'{path}' is neither a run folder (no run.json) nor a policy file; give one made by"
+            " 'mpmlctl train' or 'mpmlctl export'"
+        )
     raise RunError(f"'{path}' does not exist; give a run folder, a policy file or --profile NAME")
 
 
@@ -105,7 +111,7 @@ def _run_source(path: Path) -> tuple[Profile, State, str]:
     if ckpt is None or not ckpt.metrics:
         raise RunError(f"run '{path}' has no completed test episode yet; train it longer (or resume it) first")
     profile = profile_from_dict(read_toml(path / "profile.toml"), str(info["profile"]), str(path / "profile.toml"))
-    learner = {k[len(LEARNER_PREFIX):]: v for k, v in ckpt.arrays.items() if k.startswith(LEARNER_PREFIX)}
+    learner = {k[len(LEARNER_PREFIX) :]: v for k, v in ckpt.arrays.items() if k.startswith(LEARNER_PREFIX)}
     return profile, learner, str(path)
 
 
@@ -133,8 +139,11 @@ def evaluate(spec: Spec, episodes: int = 1, save_dir: str | None = None) -> Eval
                 install_policy(loop.learner, read_policy(Path(spec.target)))
             elif learner_state is not None:
                 loop.learner.restore(learner_state)
-        results = [loop.episode(pose, rng=None, learn=False, record=save_dir is not None)
-                   for _ in range(episodes) for pose in POSES]
+        results = [
+            loop.episode(pose, rng=None, learn=False, record=save_dir is not None)
+            for _ in range(episodes)
+            for pose in POSES
+        ]
     finally:
         loop.plant.close()
     if save_dir is not None:

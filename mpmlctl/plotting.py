@@ -13,20 +13,21 @@ from __future__ import annotations
 import math
 from collections import defaultdict
 from pathlib import Path
+from typing import Any
 
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-from scipy import stats  # noqa: E402
+import matplotlib.pyplot as plt
+import numpy as np
+from scipy import stats
 
-from mpmlctl.episode import TRAJECTORY_COLUMNS, EpisodeResult  # noqa: E402
-from mpmlctl.evaluation import Spec, resolve  # noqa: E402
-from mpmlctl.leo.friction import NoFriction  # noqa: E402
-from mpmlctl.profiles import PluginSection, Profile  # noqa: E402
-from mpmlctl.runs import RunFolder, read_csv  # noqa: E402
-from mpmlctl.training import build_loop  # noqa: E402
+from mpmlctl.episode import TRAJECTORY_COLUMNS, EpisodeResult
+from mpmlctl.evaluation import Spec, resolve
+from mpmlctl.leo.friction import NoFriction
+from mpmlctl.profiles import PluginSection, Profile
+from mpmlctl.runs import RunFolder, read_csv
+from mpmlctl.training import build_loop
 
 CURVES = (("L_u", "$L^u$"), ("L_l", "$L^l$"), ("E_u", "$E^u$"), ("E_l", "$E^l$"), ("squats", "squats"))
 COLUMN = {name: i for i, name in enumerate(TRAJECTORY_COLUMNS)}
@@ -57,9 +58,11 @@ def nominal_profile(profile: Profile, idealized: bool = False) -> Profile:
 def _series(rows: list[dict[str, str]], key: str, pose: str) -> tuple[np.ndarray, np.ndarray]:
     picked = [r for r in rows if r["pose"] == pose] if key[-2:] in ("_u", "_l") else rows[::2]
     if key == "squats":
-        pairs = [rows[i:i + 2] for i in range(0, len(rows) - 1, 2)]
-        return (np.array([float(p[0]["step"]) for p in pairs]),
-                np.array([np.mean([float(r["squats"]) for r in p]) for p in pairs]))
+        pairs = [rows[i : i + 2] for i in range(0, len(rows) - 1, 2)]
+        return (
+            np.array([float(p[0]["step"]) for p in pairs]),
+            np.array([np.mean([float(r["squats"]) for r in p]) for p in pairs]),
+        )
     return np.array([float(r["step"]) for r in picked]), np.array([float(r[key]) for r in picked])
 
 
@@ -92,9 +95,13 @@ def learning_curves(runs: list[Path], out: Path) -> Path:
             mean, half = _band(np.array([s[1][:n] for s in series]))
             ax.plot(steps, mean, color=color, label=f"{name} ({len(members)} runs)")
             ax.fill_between(steps, mean - half, mean + half, color=color, alpha=0.25, linewidth=0)
-            ref = {"L_u": nominal[0].cost_to_switch, "L_l": nominal[1].cost_to_switch,
-                   "E_u": nominal[0].mismatch_to_switch, "E_l": nominal[1].mismatch_to_switch,
-                   "squats": (nominal[0].squats + nominal[1].squats) / 2}[key]
+            ref = {
+                "L_u": nominal[0].cost_to_switch,
+                "L_l": nominal[1].cost_to_switch,
+                "E_u": nominal[0].mismatch_to_switch,
+                "E_l": nominal[1].mismatch_to_switch,
+                "squats": (nominal[0].squats + nominal[1].squats) / 2,
+            }[key]
             ax.axhline(ref, color=color, linestyle="--", linewidth=1)
             ax.set_ylabel(label)
             ax.grid(alpha=0.3)
@@ -131,8 +138,13 @@ def knee_control(run: Path, out: Path) -> Path:
     fig, ax = plt.subplots(figsize=(8, 3.5))
     ax.plot(learned[:, COLUMN["time"]], learned[:, COLUMN["u_knee"]], label=f"{profile.name}: applied knee voltage")
     ax.plot(learned[:, COLUMN["time"]], learned[:, COLUMN["u_rl_knee"]], label="learned compensation")
-    ax.plot(ideal[:, COLUMN["time"]], ideal[:, COLUMN["u_nmpc_knee"]], "k--", linewidth=1,
-            label="NMPC on the idealized model")
+    ax.plot(
+        ideal[:, COLUMN["time"]],
+        ideal[:, COLUMN["u_nmpc_knee"]],
+        "k--",
+        linewidth=1,
+        label="NMPC on the idealized model",
+    )
     ax.set_xlabel("time (s)")
     ax.set_ylabel("knee voltage (V)")
     ax.set_title("Knee control after learning, greedy episode from the sitting start")
@@ -141,7 +153,7 @@ def knee_control(run: Path, out: Path) -> Path:
     return _save(fig, out / "knee_control.png")
 
 
-def _save(fig: plt.Figure, path: Path) -> Path:
+def _save(fig: Any, path: Path) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.tight_layout()
     fig.savefig(path, dpi=120)

@@ -54,14 +54,19 @@ def write_policy(path: Path, profile: Profile, arrays: Arrays, source: str) -> i
     """Write a policy file atomically; returns its size in bytes."""
     toml = profile.to_toml().encode()
     learner = profile.learner.plugin if profile.learner else None
-    meta = {"schema": SCHEMA, "source": source, "profile": profile.name, "learner": learner,
-            "sha256": _digest(arrays, toml)}
+    meta = {
+        "schema": SCHEMA,
+        "source": source,
+        "profile": profile.name,
+        "learner": learner,
+        "sha256": _digest(arrays, toml),
+    }
     buffer = io.BytesIO()
     np.savez_compressed(
         buffer,
         meta=np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8),
         profile=np.frombuffer(toml, dtype=np.uint8),
-        **{POLICY_PREFIX + k: v for k, v in arrays.items()},
+        **{POLICY_PREFIX + k: v for k, v in arrays.items()},  # type: ignore[arg-type]
     )
     data = buffer.getvalue()
     write_bytes(path, data)
@@ -85,9 +90,10 @@ def read_policy(path: Path) -> Policy:
     if not isinstance(meta, dict) or not isinstance(meta.get("schema"), int):
         raise RunError(f"'{path}': policy meta has no schema version")
     if meta["schema"] > SCHEMA:
-        raise RunError(f"'{path}' has policy schema {meta['schema']}, newer than this mpmlctl reads ({SCHEMA});"
-                       " upgrade mpmlctl")
-    arrays = {k[len(POLICY_PREFIX):]: v for k, v in entries.items() if k.startswith(POLICY_PREFIX)}
+        raise RunError(
+            f"'{path}' has policy schema {meta['schema']}, newer than this mpmlctl reads ({SCHEMA}); upgrade mpmlctl"
+        )
+    arrays = {k[len(POLICY_PREFIX) :]: v for k, v in entries.items() if k.startswith(POLICY_PREFIX)}
     if _digest(arrays, toml) != meta.get("sha256"):
         raise RunError(f"'{path}': checksum mismatch; the policy file is corrupted")
     import tomllib

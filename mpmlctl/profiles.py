@@ -184,7 +184,7 @@ def profile_from_dict(raw: Mapping[str, Any], name: str, source: str, overridden
         hint = f"did you mean '{close[0]}'? " if close else ""
         raise ConfigError(f"{source}: unknown key '{unknown[0]}'; {hint}expected one of {', '.join(TOP_LEVEL)}")
     if "plant" not in raw:
-        raise ConfigError(f"{source}: missing [plant] section; add one, for example [plant] plugin = \"ideal\"")
+        raise ConfigError(f'{source}: missing [plant] section; add one, for example [plant] plugin = "ideal"')
     fields: dict[str, Any] = {"name": name, "source": source, "description": raw.get("description", "")}
     for key in SECTIONS:
         if key in raw:

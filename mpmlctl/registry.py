@@ -10,7 +10,7 @@ import difflib
 import inspect
 from dataclasses import dataclass
 from importlib.metadata import EntryPoint, entry_points
-from typing import Literal, get_args
+from typing import Any, Literal, get_args
 
 from pydantic import BaseModel
 
@@ -68,7 +68,7 @@ def _describe(ep: EntryPoint) -> tuple[str, str]:
     return (dist.name, dist.version) if dist is not None else ("?", "?")
 
 
-def _load(ep: EntryPoint, group: Group) -> type:
+def _load(ep: EntryPoint, group: Group) -> type[Any]:
     dist, _ = _describe(ep)
     where = f"{KIND[group]} plugin '{ep.name}' (entry point {ep.value}, distribution {dist})"
     try:
@@ -81,16 +81,14 @@ def _load(ep: EntryPoint, group: Group) -> type:
     return cls  # type: ignore[no-any-return]
 
 
-def load_plugin(group: Group, name: str) -> type:
+def load_plugin(group: Group, name: str) -> type[Any]:
     """The plugin class registered as ``name`` in ``group``; a clear PluginError otherwise."""
     found = available(group)
     if name not in found:
         close = difflib.get_close_matches(name, found, n=1)
         hint = f"did you mean '{close[0]}'? " if close else ""
         known = ", ".join(sorted(found)) or "none"
-        raise PluginError(
-            f"unknown {KIND[group]} plugin '{name}'; {hint}known: {known} (see 'mpmlctl plugins')"
-        )
+        raise PluginError(f"unknown {KIND[group]} plugin '{name}'; {hint}known: {known} (see 'mpmlctl plugins')")
     return _load(found[name], group)
 
 

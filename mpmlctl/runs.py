@@ -22,7 +22,7 @@ import platform
 import shutil
 import sys
 from dataclasses import dataclass, field
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 from typing import Any
@@ -80,7 +80,7 @@ def read_csv(path: Path) -> list[dict[str, str]]:
 
 def arrays_to_npz(arrays: State) -> bytes:
     buffer = io.BytesIO()
-    np.savez(buffer, **arrays)
+    np.savez(buffer, **arrays)  # type: ignore[arg-type]
     return buffer.getvalue()
 
 
@@ -120,7 +120,9 @@ class RunFolder:
         try:
             data = json.loads(self.info_path.read_text(encoding="utf-8"))
         except FileNotFoundError:
-            raise RunError(f"'{self.path}' is not a run folder (no run.json); give a folder made by 'mpmlctl train'") from None
+            raise RunError(
+                f"'{self.path}' is not a run folder (no run.json); give a folder made by 'mpmlctl train'"
+            ) from None
         except (OSError, json.JSONDecodeError) as exc:
             raise RunError(f"{self.info_path}: unreadable run description ({exc})") from exc
         if not isinstance(data, dict) or data.get("format") != FORMAT:
@@ -148,14 +150,21 @@ class RunFolder:
         fsync_dir(path.parent)
         return cls(path)
 
-    def write_tables(self, metrics: list[dict[str, Any]], metric_columns: list[str], episodes: list[dict[str, Any]],
-                     episode_columns: list[str], folder: Path | None = None) -> None:
+    def write_tables(
+        self,
+        metrics: list[dict[str, Any]],
+        metric_columns: list[str],
+        episodes: list[dict[str, Any]],
+        episode_columns: list[str],
+        folder: Path | None = None,
+    ) -> None:
         target = folder or self.path
         write_text(target / "metrics.csv", rows_to_csv(metrics, metric_columns))
         write_text(target / "episodes.csv", rows_to_csv(episodes, episode_columns))
 
-    def save_checkpoint(self, ckpt: Checkpoint, metric_columns: list[str], episode_columns: list[str],
-                        name: str | None = None) -> Path:
+    def save_checkpoint(
+        self, ckpt: Checkpoint, metric_columns: list[str], episode_columns: list[str], name: str | None = None
+    ) -> Path:
         """Write a checkpoint folder atomically (staged, then renamed) and prune old ones."""
         name = name or f"{ckpt.steps:09d}"
         final = self.checkpoints / name if name != "final" else self.path / "final"
@@ -186,7 +195,9 @@ class RunFolder:
     def checkpoint_folders(self) -> list[Path]:
         if not self.checkpoints.is_dir():
             return []
-        return sorted((p for p in self.checkpoints.iterdir() if p.is_dir() and not p.name.startswith(".")), reverse=True)
+        return sorted(
+            (p for p in self.checkpoints.iterdir() if p.is_dir() and not p.name.startswith(".")), reverse=True
+        )
 
     def latest_checkpoint(self) -> Checkpoint | None:
         """The newest checkpoint; a damaged newest one is an error, never silently skipped."""
@@ -225,7 +236,7 @@ def load_checkpoint(folder: Path) -> Checkpoint:
 
 
 def default_run_path(root: Path, profile: str, seed: int) -> Path:
-    stamp = datetime.now(timezone.utc).strftime("%Y%m%d-%H%M%S")
+    stamp = datetime.now(UTC).strftime("%Y%m%d-%H%M%S")
     return root / profile / f"{stamp}-s{seed}"
 
 

@@ -56,7 +56,9 @@ def parse_grid(items: list[str]) -> dict[str, list[str]]:
     for item in items:
         key, sep, values = item.partition("=")
         if not sep or "." not in key or not values:
-            raise ConfigError(f"--grid '{item}': expected section.key=v1,v2, for example --grid learner.gamma=0.97,0.99")
+            raise ConfigError(
+                f"--grid '{item}': expected section.key=v1,v2, for example --grid learner.gamma=0.97,0.99"
+            )
         grid[key.strip()] = [v.strip() for v in values.split(",") if v.strip()]
     return grid
 
@@ -66,10 +68,11 @@ AXIS_NAMES = {"learner.plugin": "", SIGMA_KEY: "sigma"}
 
 def make_cells(base: str, axes: dict[str, list[str]], seeds: int) -> list[Cell]:
     keys = list(axes)
-    cells = []
+    cells: list[Cell] = []
     for combo in itertools.product(*(axes[k] for k in keys)):
-        parts = [base] + [f"{AXIS_NAMES.get(k, k.split('.')[-1])}{_value_name(v)}" for k, v in
-                          zip(keys, combo, strict=True)]
+        parts = [base] + [
+            f"{AXIS_NAMES.get(k, k.split('.')[-1])}{_value_name(v)}" for k, v in zip(keys, combo, strict=True)
+        ]
         name = "-".join(parts)
         overrides = tuple(f"{k}={v}" for k, v in zip(keys, combo, strict=True))
         cells.extend(Cell(name, seed, overrides) for seed in range(seeds))
@@ -110,8 +113,15 @@ class Sweep:
         return (root or self.folder) / "profiles" / f"{cell.profile}.toml"
 
     def manifest(self) -> dict[str, Any]:
-        return {"format": FORMAT, "base_profile": self.base.name, "base": self.base.resolved(), "axes": self.axes,
-                "seeds": self.seeds, "steps": self.steps, "cells": [asdict(c) for c in self.cells]}
+        return {
+            "format": FORMAT,
+            "base_profile": self.base.name,
+            "base": self.base.resolved(),
+            "axes": self.axes,
+            "seeds": self.seeds,
+            "steps": self.steps,
+            "cells": [asdict(c) for c in self.cells],
+        }
 
     def prepare(self) -> None:
         """Write the manifest and the cells' profiles, or check that an existing sweep has the same grid."""
@@ -120,8 +130,10 @@ class Sweep:
         if self.manifest_path.is_file():
             found = json.loads(self.manifest_path.read_text(encoding="utf-8"))
             if {k: v for k, v in found.items() if k != "cells"} != {k: v for k, v in wanted.items() if k != "cells"}:
-                raise ConfigError(f"{self.folder} holds a different sweep (profile, grid, seeds or steps differ);"
-                                  " choose another --out or repeat the original command")
+                raise ConfigError(
+                    f"{self.folder} holds a different sweep (profile, grid, seeds or steps differ);"
+                    " choose another --out or repeat the original command"
+                )
         (self.folder / "profiles").mkdir(parents=True, exist_ok=True)
         for cell in {c.profile: c for c in self.cells}.values():
             write_text(self.profile_path(cell), cell_profile(self.base, cell).to_toml())
@@ -140,8 +152,21 @@ class Sweep:
         tail = ["--progress-file", str(run.parent / f".s{cell.seed}.progress")]
         if self.started(cell):
             return [sys.executable, "-m", "mpmlctl", "train", "--resume", str(run), *tail]
-        return [sys.executable, "-m", "mpmlctl", "train", "--profile", str(self.profile_path(cell, root)),
-                "--seed", str(cell.seed), "--steps", str(self.steps), "--run-dir", str(run), *tail]
+        return [
+            sys.executable,
+            "-m",
+            "mpmlctl",
+            "train",
+            "--profile",
+            str(self.profile_path(cell, root)),
+            "--seed",
+            str(cell.seed),
+            "--steps",
+            str(self.steps),
+            "--run-dir",
+            str(run),
+            *tail,
+        ]
 
     def progress_steps(self, cell: Cell) -> int:
         if self.done(cell):

@@ -11,13 +11,13 @@ from typing import Any
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+import matplotlib.pyplot as plt
+import numpy as np
 
-from mpmlctl.evaluation import Cell as Stat  # noqa: E402
-from mpmlctl.evaluation import cell as stat  # noqa: E402
-from mpmlctl.runs import read_csv  # noqa: E402
-from mpmlctl.sweep import SIGMA_KEY, load_status, load_sweep  # noqa: E402
+from mpmlctl.evaluation import Cell as Stat
+from mpmlctl.evaluation import cell as stat
+from mpmlctl.runs import read_csv
+from mpmlctl.sweep import SIGMA_KEY, load_status, load_sweep
 
 
 @dataclass

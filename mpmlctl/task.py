@@ -73,9 +73,7 @@ class TaskConfig(BaseModel):
         0.01, gt=0.0, description="At the low setpoint also require |CoM z velocity| below this, m/s."
     )
     episode_duration: float = Field(15.0, gt=0.0, description="Episode length, s (500 steps of 0.03 s).")
-    fall_pitch: float = Field(
-        params.FALL_PITCH, gt=0.0, description="A fall when |torso pitch| exceeds this, rad."
-    )
+    fall_pitch: float = Field(params.FALL_PITCH, gt=0.0, description="A fall when |torso pitch| exceeds this, rad.")
     failure_rate: float = Field(
         params.FAILURE_RATE, gt=0.0, description="A failure when any |joint rate| exceeds this, rad/s."
     )
@@ -83,9 +81,7 @@ class TaskConfig(BaseModel):
     randomize_starts: bool = Field(
         False, description="Perturb learning-episode start angles by U(-1, 1) x randomization_amplitude."
     )
-    randomization_amplitude: float = Field(
-        0.01, ge=0.0, description="Amplitude of the start perturbation, rad."
-    )
+    randomization_amplitude: float = Field(0.01, ge=0.0, description="Amplitude of the start perturbation, rad.")
 
 
 @dataclass(frozen=True, slots=True)
@@ -152,11 +148,7 @@ def is_failure(q: FloatArray, qdot: FloatArray, config: TaskConfig) -> bool:
     """A fall, a joint rate beyond ``failure_rate``, the root below the ground, or a non-finite state."""
     if not (np.all(np.isfinite(q)) and np.all(np.isfinite(qdot))):
         return True
-    return (
-        is_fall(q, config)
-        or bool(np.any(np.abs(qdot) > config.failure_rate))
-        or float(kin.root_height(q)) < 0.0
-    )
+    return is_fall(q, config) or bool(np.any(np.abs(qdot) > config.failure_rate)) or float(kin.root_height(q)) < 0.0
 
 
 def constraint_violation(q: FloatArray) -> bool:
@@ -180,9 +172,7 @@ class SquatTask:
     def __init__(self, config: TaskConfig | None = None, dt: float = params.CONTROL_PERIOD) -> None:
         self.config = config or TaskConfig()
         if self.config.h_low >= self.config.h_high:
-            raise ConfigError(
-                f"task: h_low ({self.config.h_low} m) must be below h_high ({self.config.h_high} m)"
-            )
+            raise ConfigError(f"task: h_low ({self.config.h_low} m) must be below h_high ({self.config.h_high} m)")
         if dt <= 0.0:
             raise ConfigError(f"task: control period must be positive, got {dt} s")
         self.dt = dt

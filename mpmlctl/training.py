@@ -27,10 +27,34 @@ from mpmlctl.task import SquatTask
 POSES = (0, 1)
 POSE_NAMES = ("sitting", "standing")
 METRIC_COLUMNS = [
-    "step", "episode", "pose", "switches", "squats", "L_u", "L_l", "E_u", "E_l", "reached",
-    "falls", "violations", "rmse", "fallbacks", "cost",
+    "step",
+    "episode",
+    "pose",
+    "switches",
+    "squats",
+    "L_u",
+    "L_l",
+    "E_u",
+    "E_l",
+    "reached",
+    "falls",
+    "violations",
+    "rmse",
+    "fallbacks",
+    "cost",
 ]
-EPISODE_COLUMNS = ["episode", "step", "pose", "steps", "switches", "falls", "failures", "violations", "fallbacks", "cost"]
+EPISODE_COLUMNS = [
+    "episode",
+    "step",
+    "pose",
+    "steps",
+    "switches",
+    "falls",
+    "failures",
+    "violations",
+    "fallbacks",
+    "cost",
+]
 COMPONENTS = ("plant", "controller", "learner")
 
 
@@ -43,10 +67,11 @@ def build_loop(profile: Profile) -> Loop:
         plant.close()
         raise ConfigError(
             f"{profile.source}: learner '{profile.learner.plugin if profile.learner else ''}' needs a nominal"
-            " controller; add a [controller] section, for example plugin = \"nmpc\""
+            ' controller; add a [controller] section, for example plugin = "nmpc"'
         )
-    return Loop(plant=plant, task=SquatTask(profile.task), predict=one_step(None), controller=controller,
-                learner=learner)
+    return Loop(
+        plant=plant, task=SquatTask(profile.task), predict=one_step(None), controller=controller, learner=learner
+    )
 
 
 def metric_row(step: int, episode: int, result: EpisodeResult) -> dict[str, Any]:
@@ -113,11 +138,13 @@ class Trainer:
 
     def restore(self, ckpt: Checkpoint) -> None:
         if ckpt.meta.get("profile") != self.profile.name or ckpt.meta.get("seed") != self.seed:
-            raise RunError(f"checkpoint of profile '{ckpt.meta.get('profile')}' seed {ckpt.meta.get('seed')} does not"
-                           f" belong to this run ({self.profile.name}, seed {self.seed})")
+            raise RunError(
+                f"checkpoint of profile '{ckpt.meta.get('profile')}' seed {ckpt.meta.get('seed')} does not"
+                f" belong to this run ({self.profile.name}, seed {self.seed})"
+            )
         for name, component in self.components().items():
             prefix = f"{name}."
-            state = {k[len(prefix):]: v for k, v in ckpt.arrays.items() if k.startswith(prefix)}
+            state = {k[len(prefix) :]: v for k, v in ckpt.arrays.items() if k.startswith(prefix)}
             if component is not None:
                 component.restore(state)
         self.rng.bit_generator.state = ckpt.meta["rng"]
@@ -139,11 +166,20 @@ class Trainer:
         result = self.loop.episode(self.rng, rng=self.rng, learn=True, max_steps=self.total_steps - self.steps)
         self.steps += result.steps
         self.episodes += 1
-        self.episode_rows.append({
-            "episode": self.episodes, "step": self.steps, "pose": POSE_NAMES[result.pose], "steps": result.steps,
-            "switches": result.switches, "falls": result.falls, "failures": result.failures,
-            "violations": result.violations, "fallbacks": result.fallbacks, "cost": result.cost,
-        })
+        self.episode_rows.append(
+            {
+                "episode": self.episodes,
+                "step": self.steps,
+                "pose": POSE_NAMES[result.pose],
+                "steps": result.steps,
+                "switches": result.switches,
+                "falls": result.falls,
+                "failures": result.failures,
+                "violations": result.violations,
+                "fallbacks": result.fallbacks,
+                "cost": result.cost,
+            }
+        )
         return result
 
     def train(self, on_episode: Callable[[Progress], None] | None = None) -> Checkpoint:

@@ -28,9 +28,7 @@ ZERO = np.zeros(4)
 
 
 def obs(q: np.ndarray, qdot: np.ndarray = ZERO, t: float = 0.03) -> Observation:
-    return Observation(
-        q=np.asarray(q, dtype=float), qdot=np.asarray(qdot, dtype=float), temperature=25.0, time=t
-    )
+    return Observation(q=np.asarray(q, dtype=float), qdot=np.asarray(qdot, dtype=float), temperature=25.0, time=t)
 
 
 def rates_with_zdot(q: np.ndarray, zdot: float) -> np.ndarray:
@@ -56,10 +54,7 @@ def test_cost_matches_the_code_formula() -> None:
     q, qdot = params.STANDING, np.array([0.1, -0.2, 0.3, -0.4])
     h, xc, pitch = kin.root_height(q), kin.com_x(q), q[0] + q[1] + q[2]
     expected = 0.001 * (
-        (50 * (h - 0.28)) ** 2
-        + (100 * (xc - 0.0405)) ** 2
-        + (50 * (pitch - 0.3)) ** 2
-        + np.sum((3 * qdot) ** 2)
+        (50 * (h - 0.28)) ** 2 + (100 * (xc - 0.0405)) ** 2 + (50 * (pitch - 0.3)) ** 2 + np.sum((3 * qdot) ** 2)
     )
     assert cost(q, qdot, 0.28) == pytest.approx(float(expected), rel=1e-12)
     assert cost(q, ZERO, 0.35) < cost(q, ZERO, 0.28)

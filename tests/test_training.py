@@ -34,8 +34,9 @@ STEPS = 600
 
 
 def train(runner: CliRunner, profile: Path, out: Path, *extra: str) -> Path:
-    result = runner.invoke(app, ["train", "--profile", str(profile), "--steps", str(STEPS), "--seed", "3",
-                                 "--out", str(out), *extra])
+    result = runner.invoke(
+        app, ["train", "--profile", str(profile), "--steps", str(STEPS), "--seed", "3", "--out", str(out), *extra]
+    )
     assert result.exit_code == 0, result.output
     (run,) = (out / profile.stem).iterdir()
     return run
@@ -51,10 +52,13 @@ def fast_profile(write_profile: Callable[[str, str], Path]) -> Path:
     return write_profile("fast", FAST)
 
 
-def test_run_folder_holds_profile_metrics_and_final_state(runner: CliRunner, fast_profile: Path, tmp_path: Path) -> None:
+def test_run_folder_holds_profile_metrics_and_final_state(
+    runner: CliRunner, fast_profile: Path, tmp_path: Path
+) -> None:
     run = train(runner, fast_profile, tmp_path / "runs")
     assert {"run.json", "profile.toml", "metrics.csv", "episodes.csv", "final", "checkpoints"} <= {
-        p.name for p in run.iterdir()}
+        p.name for p in run.iterdir()
+    }
     metrics = (run / "metrics.csv").read_text().splitlines()
     assert metrics[0].startswith("step,episode,pose,switches,squats,L_u,L_l,E_u,E_l")
     assert len(metrics) > 2
@@ -74,8 +78,20 @@ def test_same_seed_same_run(runner: CliRunner, fast_profile: Path, tmp_path: Pat
 def test_sigkill_then_resume_matches_uninterrupted(runner: CliRunner, fast_profile: Path, tmp_path: Path) -> None:
     reference, reference_metrics = final_state(train(runner, fast_profile, tmp_path / "ref"))
     out = tmp_path / "killed"
-    cmd = [sys.executable, "-m", "mpmlctl", "train", "--profile", str(fast_profile), "--steps", str(STEPS),
-           "--seed", "3", "--out", str(out)]
+    cmd = [
+        sys.executable,
+        "-m",
+        "mpmlctl",
+        "train",
+        "--profile",
+        str(fast_profile),
+        "--steps",
+        str(STEPS),
+        "--seed",
+        "3",
+        "--out",
+        str(out),
+    ]
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     deadline = time.monotonic() + 120
     while time.monotonic() < deadline and proc.poll() is None:
@@ -118,8 +134,9 @@ def test_unwritable_output_is_detected_before_training(runner: CliRunner, fast_p
     assert result.exit_code == 2 and "not writable" in result.stderr
 
 
-def test_full_output_folder_is_detected_before_training(runner: CliRunner, fast_profile: Path, tmp_path: Path,
-                                                        monkeypatch: pytest.MonkeyPatch) -> None:
+def test_full_output_folder_is_detected_before_training(
+    runner: CliRunner, fast_profile: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
     import shutil
 
     from mpmlctl import runs
@@ -131,8 +148,9 @@ def test_full_output_folder_is_detected_before_training(runner: CliRunner, fast_
     assert not (tmp_path / "runs").exists()
 
 
-def test_sigkill_during_checkpoint_write_leaves_previous_valid(fast_profile: Path, tmp_path: Path,
-                                                               runner: CliRunner) -> None:
+def test_sigkill_during_checkpoint_write_leaves_previous_valid(
+    fast_profile: Path, tmp_path: Path, runner: CliRunner
+) -> None:
     run = train(runner, fast_profile, tmp_path / "runs")
     newest = sorted((run / "checkpoints").iterdir())[-1]
     staging = run / "checkpoints" / ".999999999.staging"  # what a kill mid-write leaves behind
@@ -147,8 +165,20 @@ def test_sigkill_during_checkpoint_write_leaves_previous_valid(fast_profile: Pat
 def test_ctrl_c_checkpoints_and_says_how_to_resume(runner: CliRunner, fast_profile: Path, tmp_path: Path) -> None:
     reference, reference_metrics = final_state(train(runner, fast_profile, tmp_path / "ref"))
     out = tmp_path / "interrupted"
-    cmd = [sys.executable, "-m", "mpmlctl", "train", "--profile", str(fast_profile), "--steps", str(STEPS),
-           "--seed", "3", "--out", str(out)]
+    cmd = [
+        sys.executable,
+        "-m",
+        "mpmlctl",
+        "train",
+        "--profile",
+        str(fast_profile),
+        "--steps",
+        str(STEPS),
+        "--seed",
+        "3",
+        "--out",
+        str(out),
+    ]
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     deadline = time.monotonic() + 120
     while time.monotonic() < deadline and not any(out.rglob("checkpoints/0*/meta.json")):

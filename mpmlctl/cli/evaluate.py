@@ -18,8 +18,16 @@ from mpmlctl.paper import TABLE_I
 
 DEFAULT_PROFILES = ("ideal-nmpc", "sim-nmpc")
 SCALE = {"L_u": 10.0, "L_l": 10.0, "rmse": 1e4}
-HEADERS = {"L_u": "L^u x10", "L_l": "L^l x10", "squats": "squats", "E_u": "E^u", "E_l": "E^l",
-           "rmse": "RMSE x10^4", "falls": "falls", "violations": "viol."}
+HEADERS = {
+    "L_u": "L^u x10",
+    "L_l": "L^l x10",
+    "squats": "squats",
+    "E_u": "E^u",
+    "E_l": "E^l",
+    "rmse": "RMSE x10^4",
+    "falls": "falls",
+    "violations": "viol.",
+}
 PAPER_KEYS = {"L_u": "cost_up", "L_l": "cost_low", "squats": "squats", "rmse": "rmse"}
 
 
@@ -100,13 +108,28 @@ def eval_command(
             results = evaluate_all(specs, episodes, save, jobs)
     rows = table(results)
     if json_out:
-        print_json({"rows": [row_dict(r) for r in rows],
-                    "episodes": [{"source": e.label, "pose": ep.pose, "switches": ep.switches,
-                                  "switch_times": ep.switch_times, "cost_to_switch": ep.cost_to_switch,
-                                  "mismatch_to_switch": ep.mismatch_to_switch, "reached": ep.reached,
-                                  "rmse": ep.rmse, "falls": ep.falls, "violations": ep.violations,
-                                  "fallbacks": ep.fallbacks}
-                                 for e in results for ep in e.episodes]})
+        print_json(
+            {
+                "rows": [row_dict(r) for r in rows],
+                "episodes": [
+                    {
+                        "source": e.label,
+                        "pose": ep.pose,
+                        "switches": ep.switches,
+                        "switch_times": ep.switch_times,
+                        "cost_to_switch": ep.cost_to_switch,
+                        "mismatch_to_switch": ep.mismatch_to_switch,
+                        "reached": ep.reached,
+                        "rmse": ep.rmse,
+                        "falls": ep.falls,
+                        "violations": ep.violations,
+                        "fallbacks": ep.fallbacks,
+                    }
+                    for e in results
+                    for ep in e.episodes
+                ],
+            }
+        )
     elif csv_out:
         dicts = [row_dict(r) for r in rows]
         writer = csv.DictWriter(sys.stdout, fieldnames=list(dicts[0]), lineterminator="\n")

@@ -24,7 +24,10 @@ def plot_command(
     if not found:
         raise RunError(f"no run folders under {', '.join(map(str, runs))}; give folders made by 'mpmlctl train'")
     with console.status("drawing"):
-        paths = [plotting.learning_curves(found, out), plotting.root_height(found, out),
-                 plotting.knee_control(found[0], out)]
+        paths = [
+            plotting.learning_curves(found, out),
+            plotting.root_height(found, out),
+            plotting.knee_control(found[0], out),
+        ]
     for path in paths:
         console.print(f"wrote {path}")

@@ -33,20 +33,40 @@ def print_summary(folder: Path, json_out: bool) -> None:
     points = summarize(folder)
     png = figure(points, folder / "safety.png")
     if json_out:
-        print_json([{"profile": p.profile, "values": p.values, "seeds_done": p.seeds_done,
-                     "seeds_failed": p.seeds_failed, "falls": p.falls.mean, "falls_ci95": p.falls.half_width,
-                     "violations": p.violations.mean, "violations_ci95": p.violations.half_width}
-                    for p in points])
+        print_json(
+            [
+                {
+                    "profile": p.profile,
+                    "values": p.values,
+                    "seeds_done": p.seeds_done,
+                    "seeds_failed": p.seeds_failed,
+                    "falls": p.falls.mean,
+                    "falls_ci95": p.falls.half_width,
+                    "violations": p.violations.mean,
+                    "violations_ci95": p.violations.half_width,
+                }
+                for p in points
+            ]
+        )
         return
     table = Table(title=f"Sweep {folder}: falls and constraint violations summed over learning episodes")
     for column in ("grid point", "learner", "sigma", "seeds done", "failed", "falls", "violations", "steps"):
         table.add_column(column, justify="left" if column in ("grid point", "learner") else "right")
     for p in sorted(points, key=lambda p: (p.learner, p.sigma, p.profile)):
-        table.add_row(p.profile, p.learner or "-", "-" if math.isnan(p.sigma) else f"{p.sigma:g}", str(p.seeds_done),
-                      str(p.seeds_failed), _fmt(p.falls.mean, p.falls.half_width),
-                      _fmt(p.violations.mean, p.violations.half_width), f"{p.steps.mean:.0f}")
+        table.add_row(
+            p.profile,
+            p.learner or "-",
+            "-" if math.isnan(p.sigma) else f"{p.sigma:g}",
+            str(p.seeds_done),
+            str(p.seeds_failed),
+            _fmt(p.falls.mean, p.falls.half_width),
+            _fmt(p.violations.mean, p.violations.half_width),
+            f"{p.steps.mean:.0f}",
+        )
     console.print(table)
-    console.print(f"± is the 95% confidence half width over seeds; figure: {png}; Table I: mpmlctl eval {folder / 'runs'}")
+    console.print(
+        f"± is the 95% confidence half width over seeds; figure: {png}; Table I: mpmlctl eval {folder / 'runs'}"
+    )
 
 
 @app.command("sweep")
@@ -87,9 +107,15 @@ def sweep_command(
     sweep = Sweep(out or Path("sweeps") / base.name, base, axes, seeds, steps or base.training.steps)
     sweep.prepare()
     total = len(sweep.cells) * sweep.steps
-    with Progress(TextColumn("[bold]sweep"), BarColumn(), MofNCompleteColumn(),
-                  TextColumn("{task.fields[cells]}"), TextColumn("{task.fields[rate]:>7.0f} steps/s"),
-                  TimeRemainingColumn(), console=console) as bar:
+    with Progress(
+        TextColumn("[bold]sweep"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TextColumn("{task.fields[cells]}"),
+        TextColumn("{task.fields[rate]:>7.0f} steps/s"),
+        TimeRemainingColumn(),
+        console=console,
+    ) as bar:
         task = bar.add_task("sweep", total=total, cells="", rate=0.0)
         start, first = time.monotonic(), None
 
@@ -97,8 +123,12 @@ def sweep_command(
             nonlocal first
             first = c.steps if first is None else first
             rate = (c.steps - first) / max(time.monotonic() - start, 1e-9)
-            bar.update(task, completed=c.steps, rate=rate,
-                       cells=f"cells {c.done}/{len(sweep.cells)} done, {c.running} running, {c.failed} failed")
+            bar.update(
+                task,
+                completed=c.steps,
+                rate=rate,
+                cells=f"cells {c.done}/{len(sweep.cells)} done, {c.running} running, {c.failed} failed",
+            )
 
         if executor == "ray":
             from mpmlctl.sweep_ray import run_ray

@@ -17,7 +17,9 @@ from mpmlctl.training import Progress as TrainProgress
 from mpmlctl.training import Trainer, build_loop, summarize_test
 
 
-def _resume_target(resume: Path, profile_name: str | None, overrides: list[str]) -> tuple[RunFolder, Profile, dict[str, object]]:
+def _resume_target(
+    resume: Path, profile_name: str | None, overrides: list[str]
+) -> tuple[RunFolder, Profile, dict[str, object]]:
     run = RunFolder(resume)
     info = run.info()
     if profile_name is not None and Path(profile_name).stem != info["profile"]:
@@ -46,7 +48,7 @@ def _progress_bar() -> Progress:
 
 
 def _test_text(rows: list[dict[str, object]]) -> str:
-    summary = summarize_test(rows)  # type: ignore[arg-type]
+    summary = summarize_test(rows)
     if not summary:
         return "-"
     return f"{summary['squats']:.1f} squats, L^u {summary['L_u']:.3g}, L^l {summary['L_l']:.3g}"
@@ -74,15 +76,23 @@ def train_command(
             raise ConfigError("train needs --profile NAME (see 'mpmlctl profiles') or --resume RUN")
         resolved = load_profile(profile, overrides)
         if resolved.learner is None:
-            raise ConfigError(f"profile '{resolved.name}' has no [learner] section; nothing to train (try 'mpmlctl eval')")
+            raise ConfigError(
+                f"profile '{resolved.name}' has no [learner] section; nothing to train (try 'mpmlctl eval')"
+            )
         total = steps or resolved.training.steps
         check_writable(run_dir.parent if run_dir is not None else out)
     loop = build_loop(resolved)
     created = False
     try:
         if resume is None:
-            info = {"profile": resolved.name, "seed": seed, "steps": total, "command": command_line(),
-                    "versions": package_versions(), "status": "running"}
+            info = {
+                "profile": resolved.name,
+                "seed": seed,
+                "steps": total,
+                "command": command_line(),
+                "versions": package_versions(),
+                "status": "running",
+            }
             path = run_dir if run_dir is not None else default_run_path(out, resolved.name, seed)
             run = RunFolder.create(path, resolved.to_toml(), info)
             created = True
@@ -102,14 +112,27 @@ def train_command(
 
 def _train(trainer: Trainer, run: RunFolder, progress_file: Path | None) -> None:
     with _progress_bar() as bar:
-        task = bar.add_task(trainer.profile.name, total=trainer.total_steps, completed=trainer.steps, rate=0.0,
-                            episodes=trainer.episodes, falls=0, test="-")
+        task = bar.add_task(
+            trainer.profile.name,
+            total=trainer.total_steps,
+            completed=trainer.steps,
+            rate=0.0,
+            episodes=trainer.episodes,
+            falls=0,
+            test="-",
+        )
         start_steps = trainer.steps
 
         def show(p: TrainProgress) -> None:
             elapsed = bar.tasks[0].elapsed or 1e-9
-            bar.update(task, completed=p.steps, rate=(p.steps - start_steps) / elapsed, episodes=p.episodes,
-                       falls=p.falls, test=_test_text(p.last_test))
+            bar.update(
+                task,
+                completed=p.steps,
+                rate=(p.steps - start_steps) / elapsed,
+                episodes=p.episodes,
+                falls=p.falls,
+                test=_test_text(p.last_test),
+            )
             if progress_file is not None:
                 write_progress(progress_file, p.steps, p.total)
 
@@ -118,8 +141,11 @@ def _train(trainer: Trainer, run: RunFolder, progress_file: Path | None) -> None
         except KeyboardInterrupt:
             run.update_info(status="interrupted")
             bar.stop()
-            typer.echo(f"interrupted; checkpoint saved at step {trainer.saved_steps}. "
-                       f"Resume with: mpmlctl train --resume {run.path}", err=True)
+            typer.echo(
+                f"interrupted; checkpoint saved at step {trainer.saved_steps}. "
+                f"Resume with: mpmlctl train --resume {run.path}",
+                err=True,
+            )
             raise typer.Exit(130) from None
     run.update_info(status="done")
     _print_summary(trainer, run)
@@ -131,8 +157,14 @@ def _print_summary(trainer: Trainer, run: RunFolder) -> None:
         table.add_column(column)
     for row in trainer.metrics[-2:]:
         upper = row["pose"] == "sitting"
-        table.add_row(str(row["pose"]), f"{float(row['squats']):.1f}",
-                      f"{float(row['L_u' if upper else 'L_l']):.4g}", f"{float(row['E_u' if upper else 'E_l']):.4g}",
-                      str(row["falls"]), str(row["violations"]), f"{float(row['rmse']):.3g}")
+        table.add_row(
+            str(row["pose"]),
+            f"{float(row['squats']):.1f}",
+            f"{float(row['L_u' if upper else 'L_l']):.4g}",
+            f"{float(row['E_u' if upper else 'E_l']):.4g}",
+            str(row["falls"]),
+            str(row["violations"]),
+            f"{float(row['rmse']):.3g}",
+        )
     console.print(table)
     console.print(f"run folder: {run.path}")

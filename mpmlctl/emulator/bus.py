@@ -51,9 +51,7 @@ class Emulator:
         if len(set(ids)) != len(ids):
             raise ConfigError(f"emulated servo IDs must be unique, got {ids}")
         self.specs = list(specs)
-        self.servos = {
-            s.servo_id: Servo(s.servo_id, s.model_number, supply_voltage=supply_voltage) for s in specs
-        }
+        self.servos = {s.servo_id: Servo(s.servo_id, s.model_number, supply_voltage=supply_voltage) for s in specs}
         self.faults = faults if isinstance(faults, FaultInjector) else FaultInjector(faults)
         self.link = link
         self.lock = threading.Lock()
@@ -65,6 +63,7 @@ class Emulator:
         self._master = -1
         self._slave = -1
         self._parser = PacketParser()
+        self._handling = False
         self._started = 0.0
         self.port = ""
 
@@ -84,9 +83,7 @@ class Emulator:
         self._threads = [threading.Thread(target=self._serve, name="dxl-emulator-bus", daemon=True)]
         if self.physics is not None:
             self._threads.append(
-                threading.Thread(
-                    target=self.physics.run, args=(self._stop,), name="dxl-emulator-physics", daemon=True
-                )
+                threading.Thread(target=self.physics.run, args=(self._stop,), name="dxl-emulator-physics", daemon=True)
             )
         for thread in self._threads:
             thread.start()
@@ -134,26 +131,43 @@ class Emulator:
                 self._close_port()
                 self._stop.set()
                 return
-            if self.physics is None:
-                now = time.monotonic()
-                with self.lock:
-                    for servo in self.servos.values():
-                        servo.tick(now)
             ready, _, _ = select.select([self._master], [], [], 0.005)
-            if not ready:
-                continue
-            try:
-                data = os.read(self._master, 4096)
-            except BlockingIOError:
-                continue
-            except OSError as exc:
-                if exc.errno == errno.EIO:  # no client has the slave open right now
-                    time.sleep(0.005)
-                    continue
-                raise
-            for packet in self._parser.feed(data):
-                for reply in self.handle(packet):
-                    self._send(reply)
+            if ready:
+                self._handling = True
+                try:
+                    self._receive()
+                finally:
+                    self._handling = False
+            now = time.monotonic()
+            with self.lock:
+                for servo in self.servos.values():
+                    servo.tick(now)
+
+    def _receive(self) -> None:
+        try:
+            data = os.read(self._master, 4096)
+        except BlockingIOError:
+            return
+        except OSError as exc:
+            if exc.errno == errno.EIO:  # no client has the slave open right now
+                time.sleep(0.005)
+                return
+            raise
+        for packet in self._parser.feed(data):
+            for reply in self.handle(packet):
+                self._send(reply)
+
+    def settle(self, timeout: float = 1.0) -> bool:
+        """Wait until every byte sent so far has been handled (for tests and tools); False on timeout."""
+        end = time.monotonic() + timeout
+        quiet = 0
+        while time.monotonic() < end and self._master >= 0:
+            pending = bool(select.select([self._master], [], [], 0)[0])
+            quiet = 0 if pending or self._handling else quiet + 1
+            if quiet >= 2:
+                return True
+            time.sleep(0.002)
+        return self._master < 0
 
     def _send(self, reply: bytes) -> None:
         wire = self.faults.apply(reply)

@@ -75,10 +75,9 @@ class Physics:
         return np.where(counts > 0, sums / np.maximum(counts, 1), 0.0)
 
     def tick(self) -> Observation:
-        now = time.monotonic()
+        """One plant period. The servos' own timers (watchdog, overheating) are ticked by the bus thread,
+        after it has read all pending input: a stalled emulator must not blame the client for its stall."""
         with self.lock:
-            for servo in self.servos.values():
-                servo.tick(now)
             u = self.joint_voltages()
         if u is not None:
             obs = self.plant.step(u)

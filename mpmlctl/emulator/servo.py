@@ -173,21 +173,12 @@ class Servo:
     def tick(self, now: float) -> None:
         """Run the firmware's timers: Bus Watchdog and the temperature shutdown."""
         watchdog = self.get(ct.BUS_WATCHDOG)
-        if (
-            self.torque_enabled
-            and watchdog > 0
-            and now - self._last_instruction > watchdog * ct.WATCHDOG_PERIOD_S
-        ):
+        if self.torque_enabled and watchdog > 0 and now - self._last_instruction > watchdog * ct.WATCHDOG_PERIOD_S:
             self.set(ct.BUS_WATCHDOG, -1)
             self.set(ct.GOAL_PWM, 0)
         temperature = self.get(ct.PRESENT_TEMPERATURE)
-        if (
-            temperature > self.get(ct.TEMPERATURE_LIMIT)
-            and self.get(ct.SHUTDOWN) & ct.HardwareErrorBit.OVERHEATING
-        ):
-            self.set(
-                ct.HARDWARE_ERROR_STATUS, self.get(ct.HARDWARE_ERROR_STATUS) | ct.HardwareErrorBit.OVERHEATING
-            )
+        if temperature > self.get(ct.TEMPERATURE_LIMIT) and self.get(ct.SHUTDOWN) & ct.HardwareErrorBit.OVERHEATING:
+            self.set(ct.HARDWARE_ERROR_STATUS, self.get(ct.HARDWARE_ERROR_STATUS) | ct.HardwareErrorBit.OVERHEATING)
             self.set(ct.TORQUE_ENABLE, 0)
         self.set(ct.BY_NAME["realtime_tick"], int(now * 1000.0) % 32768)
 

@@ -36,9 +36,7 @@ def validate_pose(q: object) -> FloatArray:
     except (TypeError, ValueError) as exc:
         raise ActionError(f"reset pose must be 4 angles (rad), got {q!r}: {exc}") from None
     if a.shape != (4,) or not np.all(np.isfinite(a)):
-        raise ActionError(
-            f"reset pose must be 4 finite angles (ankle, knee, hip, arm) in rad, got {a.tolist()}"
-        )
+        raise ActionError(f"reset pose must be 4 finite angles (ankle, knee, hip, arm) in rad, got {a.tolist()}")
     return a
 
 
@@ -56,20 +54,25 @@ class ScalarMotors:
             [float(t) for t in friction.initial_state()] if self.thermal else [params.AMBIENT_TEMPERATURE] * 4
         )
 
-    def torques(self, qdot: list[float], u: list[float], dt: float) -> list[float]:
-        """Joint torques (Nm) for rates ``qdot`` and voltages ``u``; advances the temperatures by ``dt`` s."""
+    def torques(self, qdot: list[float], u: list[float], dt: float, slip: list[float] | None = None) -> list[float]:
+        """Joint torques (Nm) for rates ``qdot`` (rad/s) and voltages ``u`` (V); advances temperatures by ``dt`` s.
+
+        ``slip`` (rad/s, default ``qdot``) is the rate the tanh of the friction is evaluated at; a
+        simulator may pass a different estimate of the same rate (see ``plants/bullet.py``).
+        """
         friction = self.friction
         k_tau = params.TORQUE_PER_VOLT
         k_emf = params.BACK_EMF
+        w_slip = qdot if slip is None else slip
         if isinstance(friction, CoulombFriction):
             kc, k = friction.voltage, friction.sharpness
-            return [k_tau * (u[j] - kc * math.tanh(k * qdot[j]) - k_emf * qdot[j]) for j in range(4)]
+            return [k_tau * (u[j] - kc * math.tanh(k * w_slip[j]) - k_emf * qdot[j]) for j in range(4)]
         if isinstance(friction, ThermalFriction):
-            return self._thermal_torques(friction, qdot, u, dt)
+            return self._thermal_torques(friction, qdot, w_slip, u, dt)
         return [k_tau * (u[j] - k_emf * qdot[j]) for j in range(4)]
 
     def _thermal_torques(
-        self, f: ThermalFriction, qdot: list[float], u: list[float], dt: float
+        self, f: ThermalFriction, qdot: list[float], slip: list[float], u: list[float], dt: float
     ) -> list[float]:
         # ThermalFriction.magnitude / loss / temperature_rate, inlined on floats (this runs 25x per step)
         k_tau, k_emf, r = params.TORQUE_PER_VOLT, params.BACK_EMF, params.RESISTANCE
@@ -82,10 +85,9 @@ class ScalarMotors:
         for j in range(4):
             w, temp, uj = qdot[j], temperature[j], u[j]
             tau0 = k_tau * (uj - k_emf * w)
-            magnitude = kc * max(0.0, 1.0 + alpha * (temp - ambient)) + beta * (
-                sqrt(tau0 * tau0 + eps * eps) - eps
-            )
-            u_eff = uj - magnitude * tanh(k * w)
+            load = sqrt(tau0 * tau0 + eps * eps) - eps
+            magnitude = kc * max(0.0, 1.0 + alpha * (temp - ambient)) + beta * load
+            u_eff = uj - magnitude * tanh(k * slip[j])
             current = (u_eff - k_emf * w) / r
             temperature[j] = temp + rate * (heat_gain * current * current - (temp - ambient))
             out[j] = k_tau * (u_eff - k_emf * w)

@@ -35,9 +35,7 @@ def cache_dir() -> Path:
 
 def _generate(f: ca.Function, directory: Path) -> str:
     name = f"{f.name()}_gen.c"
-    cg = ca.CodeGenerator(
-        name, {"with_header": False, "casadi_int": "long long int", "casadi_real": "double"}
-    )
+    cg = ca.CodeGenerator(name, {"with_header": False, "casadi_int": "long long int", "casadi_real": "double"})
     cg.add(f)
     cg.generate(str(directory) + os.sep)
     return (directory / name).read_text()
@@ -65,9 +63,7 @@ def build_library(f: ca.Function) -> Path | None:
             [compiler, *CFLAGS, str(c_file), "-o", str(built), "-lm"], capture_output=True, text=True
         )
         if result.returncode != 0:
-            warnings.warn(
-                f"compiling {f.name()} failed, using CasADi's VM: {result.stderr[:200]}", stacklevel=2
-            )
+            warnings.warn(f"compiling {f.name()} failed, using CasADi's VM: {result.stderr[:200]}", stacklevel=2)
             return None
         os.replace(built, target)  # atomic: concurrent processes never see a partial library
     return target

@@ -81,9 +81,7 @@ class CoulombFriction(_Model):
     """Smoothed Coulomb friction on the voltage: u <- u - Kc tanh(k qdot) (FACTS section 2)."""
 
     kind: Literal["coulomb"] = Field("coulomb", description="Model selector.")
-    voltage: float = Field(
-        0.2, ge=0.0, description="Friction magnitude Kc, V (0.2 V ~ 0.0585 Nm at the joint)."
-    )
+    voltage: float = Field(0.2, ge=0.0, description="Friction magnitude Kc, V (0.2 V ~ 0.0585 Nm at the joint).")
     sharpness: float = Field(2000.0, gt=0.0, description="Slope k of tanh(k qdot), s/rad.")
 
     @property

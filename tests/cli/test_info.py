@@ -118,8 +118,14 @@ def broken_plugin(monkeypatch: pytest.MonkeyPatch) -> None:
 @pytest.mark.usefixtures("broken_plugin")
 def test_plugin_that_fails_to_import(runner: CliRunner, write_profile: WriteProfile) -> None:
     path = write_profile("p", '[plant]\nplugin = "broken"\n')
-    fails_with(runner, ["show", str(path)], "plant plugin 'broken'", "mpmlctl_no_such_module:Plant",
-               "failed to import", "ModuleNotFoundError")
+    fails_with(
+        runner,
+        ["show", str(path)],
+        "plant plugin 'broken'",
+        "mpmlctl_no_such_module:Plant",
+        "failed to import",
+        "ModuleNotFoundError",
+    )
 
 
 @pytest.mark.usefixtures("broken_plugin")

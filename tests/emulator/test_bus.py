@@ -170,9 +170,7 @@ def test_bus_watchdog_stops_the_servo_and_locks_goals(port: sdk.PortHandler, emu
 
 
 def test_faults_drop_and_corrupt_replies() -> None:
-    with Emulator(
-        [ServoSpec(1, 0)], faults=FaultConfig(drop_probability=0.5, corrupt_probability=0.3)
-    ) as emu:
+    with Emulator([ServoSpec(1, 0)], faults=FaultConfig(drop_probability=0.5, corrupt_probability=0.3)) as emu:
         handler = sdk.PortHandler(emu.port)
         assert handler.openPort()
         results = [PH.read2ByteTxRx(handler, 1, 0)[1] for _ in range(60)]

@@ -17,9 +17,9 @@ EXAMPLE = Path(__file__).resolve().parents[2] / "docs" / "examples" / "mpmlctl-e
 def installed(tmp_path_factory: pytest.TempPathFactory) -> dict[str, str]:
     target = tmp_path_factory.mktemp("site")
     subprocess.run(
-        [sys.executable, "-m", "pip", "install", "--quiet", "--no-deps",
-         "--target", str(target), str(EXAMPLE)],
-        check=True, capture_output=True,
+        [sys.executable, "-m", "pip", "install", "--quiet", "--no-deps", "--target", str(target), str(EXAMPLE)],
+        check=True,
+        capture_output=True,
     )
     env = dict(os.environ)
     env["PYTHONPATH"] = os.pathsep.join([str(target), env.get("PYTHONPATH", "")])
@@ -27,8 +27,9 @@ def installed(tmp_path_factory: pytest.TempPathFactory) -> dict[str, str]:
 
 
 def mpmlctl(env: dict[str, str], *args: str) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([sys.executable, "-m", "mpmlctl", *args], env=env, capture_output=True, text=True,
-                          check=False)
+    return subprocess.run(
+        [sys.executable, "-m", "mpmlctl", *args], env=env, capture_output=True, text=True, check=False
+    )
 
 
 def test_listed_with_its_own_distribution(installed: dict[str, str]) -> None:
@@ -48,7 +49,9 @@ def test_usable_from_a_profile(installed: dict[str, str]) -> None:
 
 
 def test_passes_the_conformance_check(installed: dict[str, str]) -> None:
-    code = ("from mpmlctl.conformance import check_controller; from mpmlctl.registry import load_plugin; "
-            "check_controller(load_plugin('controllers', 'pd'))")
+    code = (
+        "from mpmlctl.conformance import check_controller; from mpmlctl.registry import load_plugin; "
+        "check_controller(load_plugin('controllers', 'pd'))"
+    )
     result = subprocess.run([sys.executable, "-c", code], env=installed, capture_output=True, text=True, check=False)
     assert result.returncode == 0, result.stderr

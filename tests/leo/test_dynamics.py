@@ -72,9 +72,7 @@ def test_aba_agrees_with_lagrangian_mass_matrix() -> None:
         du = np.zeros(4)
         du[j] = 1.0
         dqdd = dynamics.accelerations(q, qdot, du) - dynamics.accelerations(q, qdot, np.zeros(4))
-        np.testing.assert_allclose(
-            dynamics.mass_matrix(q) @ dqdd, params.TORQUE_PER_VOLT * du, rtol=0, atol=1e-12
-        )
+        np.testing.assert_allclose(dynamics.mass_matrix(q) @ dqdd, params.TORQUE_PER_VOLT * du, rtol=0, atol=1e-12)
 
 
 def test_rhs_signature() -> None:
@@ -96,9 +94,7 @@ def test_one_step_is_rk4_of_the_rhs(friction: AnyFriction) -> None:
     rng = np.random.default_rng(14)
     n = dynamics.state_size(friction)
     for _ in range(3):
-        x = np.concatenate(
-            [rng.uniform(params.Q_LOWER, params.Q_UPPER), rng.uniform(-3, 3, 4), [30.0] * (n - 8)]
-        )
+        x = np.concatenate([rng.uniform(params.Q_LOWER, params.Q_UPPER), rng.uniform(-3, 3, 4), [30.0] * (n - 8)])
         u = rng.uniform(-5, 5, 4)
         expected = x.copy()
         h = params.SUBSTEP
@@ -117,9 +113,7 @@ def test_energy_never_increases_without_voltage(friction: AnyFriction) -> None:
     rng = np.random.default_rng(15)
     n = dynamics.state_size(friction)
     for _ in range(4):
-        x = np.concatenate(
-            [rng.uniform(params.Q_LOWER, params.Q_UPPER), rng.uniform(-5, 5, 4), [40.0] * (n - 8)]
-        )
+        x = np.concatenate([rng.uniform(params.Q_LOWER, params.Q_UPPER), rng.uniform(-5, 5, 4), [40.0] * (n - 8)])
         energy = dynamics.mechanical_energy(x)
         start = energy
         for _ in range(100):

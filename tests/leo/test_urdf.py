@@ -21,9 +21,7 @@ def test_masses_and_joints() -> None:
     assert all(j.get("type") == "continuous" for j in root.iter("joint"))
 
 
-def test_loads_with_the_root_point_where_kinematics_puts_it(
-    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
-) -> None:
+def test_loads_with_the_root_point_where_kinematics_puts_it(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setenv("MPMLCTL_CACHE_DIR", str(tmp_path))
     cid = pb.connect(pb.DIRECT)
     try:
@@ -44,8 +42,6 @@ def test_loads_with_the_root_point_where_kinematics_puts_it(
         assert torso_com[2] == pytest.approx(float(expected[1]), abs=1e-9)
         arm_com = pb.getLinkState(body, 3, computeForwardKinematics=True, physicsClientId=cid)[0]
         expected_arm = kin.chain(params.STANDING).com[3]
-        assert (arm_com[0], arm_com[2]) == pytest.approx(
-            (float(expected_arm[0]), float(expected_arm[1])), abs=1e-9
-        )
+        assert (arm_com[0], arm_com[2]) == pytest.approx((float(expected_arm[0]), float(expected_arm[1])), abs=1e-9)
     finally:
         pb.disconnect(physicsClientId=cid)

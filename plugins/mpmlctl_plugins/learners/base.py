@@ -7,6 +7,7 @@ signal; the plugins differ only in the signal and in whether a nominal controlle
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
+from collections.abc import Mapping
 from typing import ClassVar, Literal
 
 import numpy as np
@@ -18,7 +19,7 @@ from mpmlctl.errors import ActionError, RunError
 from mpmlctl.leo import params
 from mpmlctl_plugins.learners.dpg_core import DpgCore, DpgCoreConfig
 from mpmlctl_plugins.learners.noise import OuNoise
-from mpmlctl_plugins.learners.policy import POLICY_FORMAT
+from mpmlctl_plugins.learners.policy import POLICY_FORMAT, GreedyPolicy
 from mpmlctl_plugins.learners.tiles import TileCoding
 
 ACTIONS = 4
@@ -47,9 +48,14 @@ class TileDpgConfig(DpgCoreConfig):
     ou_sigma: float = Field(
         0.005, ge=0, le=1, description="OU noise innovation std, in units of the voltage limit 10.7745 V, 1."
     )
+    switch_ends_episode: bool = Field(
+        True,
+        description="A setpoint switch ends the learner's sub-episode (no bootstrap across it, traces cleared,"
+        " noise restarted), as the original's per-setpoint compartments did.",
+    )
     failure_reward: float | Literal["signal"] = Field(
         "signal",
-        description='Reward of a failing (absorbing) step, reward units; "signal": the own reward signal.',
+        description='Reward of a failing (absorbing) step, reward units; "signal": the usual per-step reward.',
     )
 
 
@@ -67,6 +73,10 @@ class TileDpgLearner(ABC):
         self.core = DpgCore(config, coding, ACTIONS, params.VOLTAGE_LIMIT)
         self.noise = OuNoise(config.ou_theta, config.ou_sigma, params.VOLTAGE_LIMIT, ACTIONS)
         self._fixed_temperature = None if config.use_temperature else float(config.ambient_temperature)
+        self._h_ref = np.nan
+        """The setpoint of the last act() (NaN at an episode start): a change is a setpoint switch."""
+        self._policy: GreedyPolicy | None = None
+        """An exported actor loaded for greedy evaluation (``load_policy``), replacing the core's actor."""
 
     @abstractmethod
     def signal(self, transition: Transition) -> float:
@@ -88,40 +98,58 @@ class TileDpgLearner(ABC):
     def reset(self) -> None:
         self.core.clear_traces()
         self.noise.reset()
+        self._h_ref = np.nan
+
+    def _switched(self, h_ref: float, next_h_ref: float) -> bool:
+        return self.config.switch_ends_episode and next_h_ref != h_ref
 
     def act(
         self, obs: Observation, h_ref: float, u_nominal: FloatArray, rng: np.random.Generator | None
     ) -> FloatArray:
+        if self._policy is not None:
+            if rng is not None:
+                raise RunError("a learner holding an exported policy acts greedily only; train from a run instead")
+            return self._policy(self.state_input(obs, h_ref))
         mu = self.core.policy(self.state_input(obs, h_ref))
+        if not np.isnan(self._h_ref) and self._switched(self._h_ref, h_ref):
+            self.noise.reset()  # a new sub-episode starts at the new setpoint
+        self._h_ref = h_ref
         if rng is None:
             return mu
         limit = params.VOLTAGE_LIMIT
         return np.minimum(np.maximum(mu + self.noise.sample(rng), -limit), limit)
 
     def update(self, transition: Transition) -> None:
+        if self._policy is not None:
+            raise RunError("a learner holding an exported policy cannot learn; train from a run instead")
         t = transition
         if t.action.shape != (ACTIONS,) or t.next_action.shape != (ACTIONS,):
             raise ActionError(
                 f"learner update: action and next_action must have shape ({ACTIONS},),"
                 f" got {t.action.shape} and {t.next_action.shape}"
             )
+        switched = self._switched(t.h_ref, t.next_h_ref)
         self.core.update(
             self.state_input(t.obs, t.h_ref), t.action, self.reward(t),
-            self.state_input(t.next_obs, t.next_h_ref), t.next_action, t.failed,
+            self.state_input(t.next_obs, t.next_h_ref), t.next_action, t.failed or switched,
         )  # fmt: skip
+        if switched:
+            self.core.clear_traces()
 
     def snapshot(self) -> State:
-        return {**self.core.snapshot(), "ou_noise": self.noise.state.copy()}
+        return {**self.core.snapshot(), "ou_noise": self.noise.state.copy(), "last_h_ref": np.array([self._h_ref])}
 
     def restore(self, state: State) -> None:
-        noise = state.get("ou_noise")
-        if noise is None or noise.shape != (ACTIONS,):
+        noise, h_ref = state.get("ou_noise"), state.get("last_h_ref")
+        if noise is None or noise.shape != (ACTIONS,) or h_ref is None or h_ref.shape != (1,):
             raise RunError(
-                f"learner checkpoint: ou_noise must have shape ({ACTIONS},), got"
-                f" {None if noise is None else noise.shape}; it was not written by this learner"
+                f"learner checkpoint: expected ou_noise ({ACTIONS},) and last_h_ref (1,), got"
+                f" {None if noise is None else noise.shape} and {None if h_ref is None else h_ref.shape};"
+                " it was not written by this learner"
             )
         self.core.restore(state)
         self.noise.state = noise.astype(np.float64)
+        self._h_ref = float(h_ref[0])
 
     # --- export --------------------------------------------------------------------------------
 
@@ -142,3 +170,19 @@ class TileDpgLearner(ABC):
             "use_temperature": np.array(self.config.use_temperature),
             "ambient_temperature": np.array(float(self.config.ambient_temperature)),
         }
+
+    LAYOUT_KEYS = ("tile_widths", "tile_offsets", "hash_multipliers", "key_mask", "action_limit", "use_temperature",
+                   "ambient_temperature")  # fmt: skip
+    """What must agree between an exported policy and this learner's configuration."""
+
+    def load_policy(self, arrays: Mapping[str, npt.NDArray[np.generic]]) -> None:
+        """Act greedily with an exported actor; raises ValueError if its observation layout differs from ours."""
+        policy = GreedyPolicy(arrays)
+        own = self.policy_arrays()
+        for key in self.LAYOUT_KEYS:
+            if np.shape(own[key]) != np.shape(arrays[key]) or not np.array_equal(own[key], arrays[key]):
+                raise ValueError(
+                    f"the policy was exported for another observation layout: '{key}' is"
+                    f" {np.asarray(arrays[key]).tolist()}, this learner has {own[key].tolist()}"
+                )
+        self._policy = policy

@@ -12,8 +12,8 @@ Q(s, a) = V(s) + q(s)^T (a - mu(s)); TD error
 delta = r + gamma [V(s') + q(s')^T (a' - mu(s'))] - [V(s) + q(s)^T (a - mu(s))],
 the bracket dropped at a failure. Every active weight of s then moves by the full step (not by the
 step divided by the number of tilings, so a representation's output at s moves by the full step):
-actor theta_i += beta_a q(s); advantage w_i += alpha delta (a - mu(s)); critic v_i += beta_v delta e_i
-with replacing eligibility traces e that decay by gamma lambda per step.
+actor theta_i += beta_a q(s) (then clipped to the action limit); advantage w_i += alpha delta (a - mu(s));
+critic v_i += beta_v delta e_i with replacing eligibility traces e that decay by gamma lambda per step.
 """
 
 from __future__ import annotations
@@ -170,11 +170,14 @@ class DpgCore:
                 f"learner: TD error is not finite (reward {r}, action {a.tolist()},"
                 f" next action {a_next.tolist()}); the plant or the task produced a non-finite value"
             )
-        # Advantage and actor: every active weight by the full step.
-        step = np.empty(2 * self.actions)
-        step[: self.actions] = (cfg.alpha * delta) * deviation
-        step[self.actions :] = cfg.beta_a * q
-        self._weights[slots, 1:] += step
+        # Advantage and actor: every active weight by the full step; actor weights stay within the
+        # action limit (as the original's actor representation clips its parameters).
+        block = self._weights[slots, 1:]
+        block[:, : self.actions] += (cfg.alpha * delta) * deviation
+        actor = block[:, self.actions :]
+        actor += cfg.beta_a * q
+        np.minimum(np.maximum(actor, -self.action_limit, out=actor), self.action_limit, out=actor)
+        self._weights[slots, 1:] = block
         # Critic: replacing traces, then every traced weight by beta_v delta e.
         self._mark(slots)
         active = self._active

@@ -4,13 +4,17 @@ Bullet integrates with its own semi-implicit Euler at 1.2 ms, 25 substeps per 0.
 the voltage motor model and friction are recomputed in Python before every substep (TORQUE_CONTROL),
 with the default velocity motors, link damping and joint damping switched off.
 
-Semi-implicit Euler is the leapfrog (Stormer-Verlet) scheme with Bullet's velocity living half a
-substep behind its positions. Read that way, the positions are second-order accurate provided that
-(1) velocity-dependent torques use the velocity at the positions' time, v + (v - v_prev) / 2;
-(2) the first substep after a reset is a half kick (torque averaged with the gravity torque at rest);
-(3) the first substep after a zero-order-hold jump averages the old and new voltage's torque; and
-(4) the reported rates are synchronised the same way as in (1). Without this, Bullet's first-order
-error against the RK4 model reaches 4e-3 rad in 0.3 s under random voltages; with it about 1e-4 rad.
+Semi-implicit Euler is the leapfrog (Stormer-Verlet) scheme with Bullet's rates living half a
+substep behind its angles. Read that way, the angles become second-order accurate when
+(1) velocity-dependent torques (back-EMF, Coriolis) use the rates at the angles' time,
+    v + (v - v_prev) / 2 (Bullet's own Coriolis torque is swapped via two inverse-dynamics calls);
+(2) the first substep after a reset is a half kick (motor torque averaged with the gravity torque);
+(3) the first substep after a zero-order-hold jump averages the old and new voltage's torque;
+(4) the reported rates are synchronised as in (1).
+The friction's tanh (slope 2000 s/rad, far beyond any explicit stability limit at 1.2 ms) is
+evaluated at Bullet's own rates: extrapolating them amplifies the stick-phase chatter.
+Without these corrections Bullet's first-order error against the RK4 model reaches 4e-3 rad in 0.3 s
+under random voltages; with them it is a few 1e-4 rad.
 See ``docs/model.md``.
 """
 
@@ -107,9 +111,7 @@ class BulletPlant:
         rates = np.array(v)
         if self._v_prev is not None:
             rates += 0.5 * (rates - np.array(self._v_prev))
-        return Observation(
-            q=np.array(q), qdot=rates, temperature=float(self._motors.temperature[1]), time=self._time
-        )
+        return Observation(q=np.array(q), qdot=rates, temperature=float(self._motors.temperature[1]), time=self._time)
 
     def reset(self, q: FloatArray) -> Observation:
         self._check_open()
@@ -117,9 +119,7 @@ class BulletPlant:
         for j in self._joints:
             pb.resetJointState(self._body, j, float(pose[j]), 0.0, physicsClientId=self._client)
         self._rest_torque = list(
-            pb.calculateInverseDynamics(
-                self._body, pose.tolist(), [0.0] * 4, [0.0] * 4, physicsClientId=self._client
-            )
+            pb.calculateInverseDynamics(self._body, pose.tolist(), [0.0] * 4, [0.0] * 4, physicsClientId=self._client)
         )
         self._v_prev = None
         self._u_prev = None
@@ -132,26 +132,29 @@ class BulletPlant:
         body, joints, cid, h = self._body, self._joints, self._client, self._substep
         torques = self._motors.torques
         get_states, set_motors, step = pb.getJointStates, pb.setJointMotorControlArray, pb.stepSimulation
-        mode = pb.TORQUE_CONTROL
+        inverse, mode, zero = pb.calculateInverseDynamics, pb.TORQUE_CONTROL, [0.0, 0.0, 0.0, 0.0]
         v_prev, u_prev = self._v_prev, self._u_prev
         for i in range(params.SUBSTEPS):
             states = get_states(body, joints, physicsClientId=cid)
             v = [s[1] for s in states]
-            if v_prev is not None:
-                v0, v1, v2, v3 = v
-                p0, p1, p2, p3 = v_prev
-                v_sync = [1.5 * v0 - 0.5 * p0, 1.5 * v1 - 0.5 * p1, 1.5 * v2 - 0.5 * p2, 1.5 * v3 - 0.5 * p3]
+            if v_prev is None:  # at rest after a reset: Bullet's rates are exact
+                v_sync, bias_fix = v, zero
             else:
-                v_sync = v
+                v_sync = [1.5 * v[j] - 0.5 * v_prev[j] for j in range(4)]
+                # swap Bullet's Coriolis torque at its lagging rates for the one at the synchronised rates
+                q = [s[0] for s in states]
+                lag = inverse(body, q, v, zero, physicsClientId=cid)
+                lead = inverse(body, q, v_sync, zero, physicsClientId=cid)
+                bias_fix = [lag[j] - lead[j] for j in range(4)]
             if i > 0:
-                tau = torques(v_sync, volts, h)
+                motor = torques(v_sync, volts, h, v)
             elif u_prev is None:  # half kick from rest
-                new = torques(v_sync, volts, h)
-                tau = [0.5 * (a + b) for a, b in zip(new, self._rest_torque, strict=True)]
+                new = torques(v_sync, volts, h, v)
+                motor = [0.5 * (new[j] + self._rest_torque[j]) for j in range(4)]
             else:  # the voltage jumps half-way through this leapfrog kick
-                old, new = torques(v_sync, u_prev, 0.5 * h), torques(v_sync, volts, 0.5 * h)
-                tau = [0.5 * (a + b) for a, b in zip(old, new, strict=True)]
-            set_motors(body, joints, mode, forces=tau, physicsClientId=cid)
+                old, new = torques(v_sync, u_prev, 0.5 * h, v), torques(v_sync, volts, 0.5 * h, v)
+                motor = [0.5 * (old[j] + new[j]) for j in range(4)]
+            set_motors(body, joints, mode, forces=[motor[j] + bias_fix[j] for j in range(4)], physicsClientId=cid)
             step(physicsClientId=cid)
             v_prev = v
         self._v_prev, self._u_prev = v_prev, volts
@@ -165,9 +168,7 @@ class BulletPlant:
     def restore(self, state: State) -> None:
         temperature = np.asarray(state.get("temperature", np.empty(0)), dtype=float)
         if temperature.shape != (4,) or not np.all(np.isfinite(temperature)):
-            raise RunError(
-                f"pybullet plant: snapshot needs 'temperature' of 4 finite values, got {temperature!r}"
-            )
+            raise RunError(f"pybullet plant: snapshot needs 'temperature' of 4 finite values, got {temperature!r}")
         if self._motors.thermal:
             self._motors.temperature = [float(t) for t in temperature]
 

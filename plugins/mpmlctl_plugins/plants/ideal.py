@@ -61,17 +61,17 @@ class IdealPlant:
 
     def _observation(self) -> Observation:
         temperature = float(self._x[9]) if self._thermal else params.AMBIENT_TEMPERATURE
-        return Observation(
-            q=self._x[:4].copy(), qdot=self._x[4:8].copy(), temperature=temperature, time=self._time
-        )
+        return Observation(q=self._x[:4].copy(), qdot=self._x[4:8].copy(), temperature=temperature, time=self._time)
 
     def reset(self, q: FloatArray) -> Observation:
+        self._check_open()
         self._x[:4] = validate_pose(q)
         self._x[4:8] = 0.0
         self._time = 0.0
         return self._observation()
 
     def step(self, u: FloatArray) -> Observation:
+        self._check_open()
         applied = validate_action(u, self.config.voltage_limit)
         (x_next,) = self._step(self._x, applied)
         self._x = x_next
@@ -87,11 +87,13 @@ class IdealPlant:
     def restore(self, state: State) -> None:
         temperature = np.asarray(state.get("temperature", np.empty(0)), dtype=float)
         if temperature.shape != (4,) or not np.all(np.isfinite(temperature)):
-            raise RunError(
-                f"ideal plant: snapshot needs 'temperature' of 4 finite values, got {temperature!r}"
-            )
+            raise RunError(f"ideal plant: snapshot needs 'temperature' of 4 finite values, got {temperature!r}")
         if self._thermal:
             self._x[8:] = temperature
+
+    def _check_open(self) -> None:
+        if self._closed:
+            raise RunError("ideal plant is closed; create a new plant")
 
     def close(self) -> None:
         self._closed = True

@@ -124,9 +124,13 @@ def test_cleared_traces_no_longer_credit_the_past() -> None:
 def test_actor_output_is_clipped_to_the_voltage_limit() -> None:
     core = make_core(beta_a=100.0, alpha=1.0)
     s, a = state(0), np.full(4, 5.0)
-    for _ in range(3):
+    for _ in range(3):  # the actor's step is 100 * q(s), hundreds of volts
         core.update(s, a, 10.0, s, a, terminal=True)
-    assert np.all(np.abs(core.policy(s)) == LIMIT)
+    mu = core.policy(s)
+    assert np.all(np.abs(mu) <= LIMIT)
+    np.testing.assert_allclose(np.abs(mu), LIMIT, rtol=1e-12)
+    actor_weights = core.snapshot()["weights"][:, 5:]
+    assert np.abs(actor_weights).max() == LIMIT  # the weights themselves are clipped: no wind-up
 
 
 def test_non_finite_values_are_errors() -> None:

@@ -37,17 +37,22 @@ def transition(cost: float = 0.3, mismatch: float = 0.02, failed: bool = False) 
                       mismatch, failed)  # fmt: skip
 
 
+def setpoint(k: int) -> float:
+    """The setpoint switches every 70 steps."""
+    return params.H_LOW if (k // 70) % 2 == 0 else params.H_HIGH
+
+
 def episode(learner: TileDpgLearner, rng: np.random.Generator, start: int, steps: int,
             first_action: np.ndarray | None = None) -> tuple[list[np.ndarray], np.ndarray]:  # fmt: skip
     """Act and learn along a fixed path; returns the actions and the last (pending) action."""
     if first_action is None:
-        first_action = learner.act(observation(start), params.H_LOW, ZERO, rng)
+        first_action = learner.act(observation(start), setpoint(start), ZERO, rng)
     action = first_action
     actions = [action]
     for k in range(start, start + steps):
-        nxt = learner.act(observation(k + 1), params.H_LOW, ZERO, rng)
+        nxt = learner.act(observation(k + 1), setpoint(k + 1), ZERO, rng)
         cost = float(np.sum((action - 0.5) ** 2))
-        step = Transition(observation(k), params.H_LOW, action, ZERO, observation(k + 1), params.H_LOW, nxt,
+        step = Transition(observation(k), setpoint(k), action, ZERO, observation(k + 1), setpoint(k + 1), nxt,
                           cost, 0.1 * cost, False)  # fmt: skip
         learner.update(step)
         action = nxt
@@ -179,6 +184,38 @@ def test_restore_rejects_a_foreign_checkpoint() -> None:
         MpmlLearner(MpmlLearner.Config(angle_tile=0.3)).restore(snap)
     with pytest.raises(RunError, match="tile_coords"):
         learner.restore({**snap, "tile_coords": snap["tile_coords"][:-1]})
+
+
+@pytest.mark.parametrize("ends", [True, False])
+def test_a_setpoint_switch_ends_the_sub_episode_as_in_the_original(ends: bool) -> None:
+    learner = MpmlLearner(MpmlLearner.Config(switch_ends_episode=ends))
+    low, high = observation(0), observation(1)
+    a = np.full(4, 0.2)
+    for _ in range(2):  # give the high-setpoint state a value and an advantage
+        learner.update(Transition(high, params.H_HIGH, a, ZERO, high, params.H_HIGH, a, 0.0, 1.0, True))
+    learner.reset()
+    s, s_next = learner.state_input(low, params.H_LOW), learner.state_input(high, params.H_HIGH)
+    v_next, q_next, mu_next = learner.core.values(s_next)
+    assert v_next != 0.0
+    switch = Transition(low, params.H_LOW, a, ZERO, high, params.H_HIGH, ZERO, 0.0, 0.5, False)
+    learner.update(switch)
+    bootstrap = 0.0 if ends else 0.97 * (v_next + float(q_next @ (ZERO - mu_next)))
+    assert learner.core.values(s)[0] == pytest.approx(0.1 * (-0.5 + bootstrap), rel=1e-12)
+    assert (learner.core.active_traces == 0) == ends
+
+
+@pytest.mark.parametrize("ends", [True, False])
+def test_exploration_noise_restarts_at_a_setpoint_switch(ends: bool) -> None:
+    learner = MpmlLearner(MpmlLearner.Config(switch_ends_episode=ends, ou_sigma=0.1))
+    rng = np.random.default_rng(0)
+    for k in range(5):
+        learner.act(observation(k), params.H_LOW, ZERO, rng)
+    before = learner.noise.state.copy()
+    draw = np.random.default_rng(1)
+    learner.act(observation(5), params.H_HIGH, ZERO, np.random.default_rng(1))
+    innovation = 0.1 * draw.standard_normal(4)
+    expected = innovation if ends else 0.5 * before + innovation
+    np.testing.assert_allclose(learner.noise.state, expected, rtol=1e-12)
 
 
 def test_update_rejects_wrong_action_shapes() -> None:

@@ -101,3 +101,11 @@ def test_config_is_strict() -> None:
         IdealPlantConfig.model_validate({"friction": "sticky"})
     with pytest.raises(ValueError):
         IdealPlantConfig.model_validate({"frition": "none"})
+
+
+def test_close_is_idempotent_and_final() -> None:
+    plant = IdealPlant(IdealPlantConfig())
+    plant.close()
+    plant.close()
+    with pytest.raises(RunError, match="closed"):
+        plant.step(np.zeros(4))

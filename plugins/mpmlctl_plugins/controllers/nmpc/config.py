@@ -6,7 +6,12 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
+from mpmlctl.contracts import FloatArray
 from mpmlctl.leo import params
+
+
+def _four(values: FloatArray) -> tuple[float, float, float, float]:
+    return (float(values[0]), float(values[1]), float(values[2]), float(values[3]))
 
 
 class Weights(BaseModel):
@@ -53,10 +58,10 @@ class NmpcConfig(BaseModel):
     )
     rate_max: float = Field(params.RATE_LIMIT, gt=0.0, description="Joint-rate bound |qdot| <= rate_max, rad/s.")
     q_lower: tuple[float, float, float, float] = Field(
-        tuple(float(v) for v in params.Q_LOWER), description="Lower joint-angle bounds (ankle, knee, hip, arm), rad."
+        _four(params.Q_LOWER), description="Lower joint-angle bounds (ankle, knee, hip, arm), rad."
     )
     q_upper: tuple[float, float, float, float] = Field(
-        tuple(float(v) for v in params.Q_UPPER), description="Upper joint-angle bounds (ankle, knee, hip, arm), rad."
+        _four(params.Q_UPPER), description="Upper joint-angle bounds (ankle, knee, hip, arm), rad."
     )
     weights: Weights = Field(default_factory=Weights, description="Residual weights (units per field).")
     slack_l1: float = Field(

@@ -115,8 +115,7 @@ def _radau_interval(rhs: ca.Function, cfg: NmpcConfig) -> ca.Function:
     x = ca.MX.sym("x", NX)
     u = ca.MX.sym("u", NU)
     q, v = x[:NQ], x[NQ:]
-    S = ca.MX.eye(NX)[:, :]
-    S = ca.horzcat(S, ca.MX.zeros(NX, NU))
+    S = ca.horzcat(ca.MX.eye(NX), ca.MX.zeros(NX, NU))
     E = ca.horzcat(ca.MX.zeros(NU, NX), ca.MX.eye(NU))
     I4 = ca.MX.eye(NQ)
 
@@ -134,7 +133,7 @@ def _radau_interval(rhs: ca.Function, cfg: NmpcConfig) -> ca.Function:
         for i in range(2):
             rows.append(
                 ca.horzcat(
-                    *[(I4 if i == l else 0) - h * h * A2[i, l] * jq[i] - h * A[i, l] * jv[i] for l in range(2)]
+                    *[(I4 if i == j else 0) - h * h * A2[i, j] * jq[i] - h * A[i, j] * jv[i] for j in range(2)]
                 )
             )
         return ca.vertcat(*rows)
@@ -145,8 +144,8 @@ def _radau_interval(rhs: ca.Function, cfg: NmpcConfig) -> ca.Function:
         kv = [a0, a0]
         for _ in range(cfg.newton_iterations):
             g = ca.vertcat(*[kv[i] - acc(ca.vertcat(*st), u)[0] for i, st in enumerate(stages(q, v, kv))])
-            dk = solve1(M0, g)
-            kv = [kv[0] - dk[:NQ], kv[1] - dk[NQ:]]
+            step = solve1(M0, g)
+            kv = [kv[0] - step[:NQ], kv[1] - step[NQ:]]
         st = stages(q, v, kv)
         jac = [acc(ca.vertcat(*s), u)[1] for s in st]
         jq = [j[:, :NQ] for j in jac]

@@ -15,7 +15,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import daqp
+import daqp  # type: ignore[import-not-found, unused-ignore]
 import numpy as np
 
 from mpmlctl.contracts import FloatArray

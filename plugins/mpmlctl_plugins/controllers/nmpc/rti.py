@@ -72,7 +72,8 @@ class Rti:
         """One Gauss-Newton SQP iteration with the full step; the iterate is unchanged on failure."""
         self._href[0] = h_ref
         lin = self.linearize(self.X.ravel(), self.U.ravel(), self._href)
-        qp = self.condenser.condense(x0, self.X, self.U, self.u_prev, lin)
+        with np.errstate(invalid="ignore", over="ignore"):  # non-finite data is caught just below
+            qp = self.condenser.condense(x0, self.X, self.U, self.u_prev, lin)
         defect = float(np.max(np.abs(lin[0].reshape(self.n, NX) - self.X[1:])))
         if not (np.isfinite(qp.H).all() and np.isfinite(qp.g).all() and np.isfinite(qp.A).all()):
             self.qp.reset()

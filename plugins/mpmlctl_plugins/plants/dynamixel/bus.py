@@ -175,9 +175,7 @@ class ServoBus:
             return {}
         return {int(k): (int(v[0]), int(v[1])) for k, v in found.items()}
 
-    def read(
-        self, servo_id: int, address: int, length: int, give_up_at: float | None = None
-    ) -> tuple[bytes, int]:
+    def read(self, servo_id: int, address: int, length: int, give_up_at: float | None = None) -> tuple[bytes, int]:
         """(data, error byte) of a Read, retried on lost or corrupt replies; ServoRefusedError on an error."""
         for attempt in range(1 + self.retries):
             if attempt:
@@ -225,47 +223,50 @@ class ServoBus:
     def sync_read(
         self, ids: Sequence[int], address: int, length: int, give_up_at: float | None = None
     ) -> tuple[dict[int, bytes], int]:
-        """({id: data}, OR of the error bytes) of one Sync Read; a failed attempt is repeated as a whole.
+        """({id: data}, OR of the error bytes) of one Sync Read.
 
+        Replies arrive in ID order; when one is lost or corrupt, the servos from it on are asked again
+        in a new Sync Read (a retry), those before it keep the reply they gave in this same call.
         ``give_up_at`` (time.monotonic()) stops retrying early: the plant's communication-loss deadline.
         """
+        data: dict[int, bytes] = {}
+        errors = 0
+        pending = list(ids)
         for attempt in range(1 + self.retries):
             if attempt:
                 if give_up_at is not None and time.monotonic() > give_up_at:
                     break
                 self._before_retry()
-            data, errors, result = self._sync_read_once(ids, address, length)
-            if result == sdk.COMM_SUCCESS:
+            more_errors, result = self._sync_read_once(pending, address, length, data)
+            errors |= more_errors
+            pending = [i for i in pending if i not in data]
+            if not pending:
                 return data, errors
             self._count_failure(result)
-        raise BusError(
-            f"sync read of servos {list(ids)} failed after {self.retries} retries on {self.port_name}"
-        )
+        raise BusError(f"sync read of servos {list(ids)} failed after {self.retries} retries on {self.port_name}")
 
-    def _sync_read_once(
-        self, ids: Sequence[int], address: int, length: int
-    ) -> tuple[dict[int, bytes], int, int]:
+    def _sync_read_once(self, ids: Sequence[int], address: int, length: int, into: dict[int, bytes]) -> tuple[int, int]:
+        """One Sync Read; good replies go into ``into`` up to the first bad one. Returns (errors, result)."""
         result = self._call(self._ph.syncReadTx, address, length, list(ids), len(ids), False)
         if result is None:
-            return {}, 0, sdk.COMM_TX_FAIL
+            return 0, sdk.COMM_TX_FAIL
         if result != sdk.COMM_SUCCESS:
-            return {}, 0, int(result)
-        data: dict[int, bytes] = {}
+            return 0, int(result)
         errors = 0
         for servo_id in ids:
             out = self._call(self._ph.readRx, servo_id, length)
             if out is None:
-                return {}, 0, sdk.COMM_TX_FAIL
+                return errors, sdk.COMM_TX_FAIL
             chunk, rx_result, error = out
             if rx_result == sdk.COMM_SUCCESS and len(chunk) != length:
                 rx_result = sdk.COMM_RX_CORRUPT
             if rx_result != sdk.COMM_SUCCESS:
-                return {}, 0, int(rx_result)
+                return errors, int(rx_result)
             if error & 0x7F:
                 self._check_status(servo_id, error, f"a sync read at address {address}")
-            data[servo_id] = bytes(chunk)
+            into[servo_id] = bytes(chunk)
             errors |= int(error)
-        return data, errors, sdk.COMM_SUCCESS
+        return errors, sdk.COMM_SUCCESS
 
     def sync_write(self, field: ct.Field, values: Mapping[int, int]) -> None:
         """One Sync Write of ``field`` (no status packets come back, so only a failed send is retried)."""

@@ -39,9 +39,7 @@ class ServoConfig(_Frozen):
     """One servo: joint angle q = direction * (horn angle - zero_offset)."""
 
     id: int = Field(ge=0, le=252, description="Servo ID on the bus (0..252).")
-    direction: Literal[1, -1] = Field(
-        1, description="+1 if the horn turns with the joint's positive sense, else -1."
-    )
+    direction: Literal[1, -1] = Field(1, description="+1 if the horn turns with the joint's positive sense, else -1.")
     zero_offset: float = Field(
         0.0,
         ge=-math.pi,
@@ -56,12 +54,8 @@ class Servos(_Frozen):
     left_ankle: ServoConfig = Field(ServoConfig(id=1), description="Left ankle servo.")
     left_knee: ServoConfig = Field(ServoConfig(id=2), description="Left knee servo.")
     left_hip: ServoConfig = Field(ServoConfig(id=3), description="Left hip servo.")
-    right_ankle: ServoConfig = Field(
-        ServoConfig(id=4, direction=-1), description="Right ankle servo (mirrored)."
-    )
-    right_knee: ServoConfig = Field(
-        ServoConfig(id=5, direction=-1), description="Right knee servo (mirrored)."
-    )
+    right_ankle: ServoConfig = Field(ServoConfig(id=4, direction=-1), description="Right ankle servo (mirrored).")
+    right_knee: ServoConfig = Field(ServoConfig(id=5, direction=-1), description="Right knee servo (mirrored).")
     right_hip: ServoConfig = Field(ServoConfig(id=6, direction=-1), description="Right hip servo (mirrored).")
     shoulder: ServoConfig = Field(ServoConfig(id=7), description="Shoulder servo.")
 
@@ -79,9 +73,7 @@ class Servos(_Frozen):
 class DynamixelConfig(_Frozen):
     """The ``[plant]`` section for ``plugin = "dynamixel"``."""
 
-    port: str = Field(
-        "/dev/ttyUSB0", description="Serial device of the USB-RS485/TTL adapter (or an emulator's pty)."
-    )
+    port: str = Field("/dev/ttyUSB0", description="Serial device of the USB-RS485/TTL adapter (or an emulator's pty).")
     baudrate: int = Field(1_000_000, description="Bus speed, bit/s; must match every servo's Baud Rate (8).")
     latency_timer_ms: float = Field(
         4.0,
@@ -90,21 +82,15 @@ class DynamixelConfig(_Frozen):
         description="USB adapter latency timer assumed in reply timeouts, ms (set the adapter to <= this).",
     )
     servos: Servos = Field(Servos(), description="IDs, directions and zero offsets of the seven servos.")
-    model_number: int = Field(
-        ct.MODEL_XM430_W210, description="Expected Model Number (0): XM430-W210 = 1030."
-    )
+    model_number: int = Field(ct.MODEL_XM430_W210, description="Expected Model Number (0): XM430-W210 = 1030.")
     dt: float = Field(0.03, gt=0.0, le=0.2, description="Control period, s (FACTS: 0.03 s).")
     late_tolerance: float = Field(
         0.005,
         ge=0.0,
         description="A step whose sensor read ends this much after its period's end is late, s.",
     )
-    voltage_limit: float = Field(
-        10.7745, gt=0.0, le=14.8, description="Every joint voltage is clipped to +-this, V."
-    )
-    pwm_limit: int = Field(
-        885, ge=0, le=885, description="PWM Limit (36) written to the servos, 885 = 100 % duty."
-    )
+    voltage_limit: float = Field(10.7745, gt=0.0, le=14.8, description="Every joint voltage is clipped to +-this, V.")
+    pwm_limit: int = Field(885, ge=0, le=885, description="PWM Limit (36) written to the servos, 885 = 100 % duty.")
     min_input_voltage: float = Field(
         10.0,
         ge=0.0,
@@ -116,34 +102,22 @@ class DynamixelConfig(_Frozen):
         le=80.0,
         description="Stop when a servo is hotter than this, degC (the XM430's own shutdown is at 80 degC).",
     )
-    comm_loss_timeout: float = Field(
-        0.1, gt=0.0, description="Stop when no sensor read succeeded for this long, s."
-    )
+    comm_loss_timeout: float = Field(0.1, gt=0.0, description="Stop when no sensor read succeeded for this long, s.")
     bus_watchdog: int = Field(
         5, ge=1, le=127, description="Bus Watchdog (98) set on every servo, units of 20 ms (5 = 100 ms)."
     )
     retries: int = Field(3, ge=0, le=20, description="Extra attempts for a lost or corrupt reply.")
-    dry_run: bool = Field(
-        False, description="Read sensors and log the commands that would be sent; torque stays off."
-    )
+    dry_run: bool = Field(False, description="Read sensors and log the commands that would be sent; torque stays off.")
     shoulder: Literal["learned", "pd"] = Field(
         "pd",
         description="'learned': u[3] drives the shoulder; 'pd': a PD holds shoulder_target (paper).",
     )
-    shoulder_target: float = Field(
-        -0.26, description="Shoulder set angle in 'pd' mode, rad (arm along the torso)."
-    )
+    shoulder_target: float = Field(-0.26, description="Shoulder set angle in 'pd' mode, rad (arm along the torso).")
     shoulder_kp: float = Field(10.0, ge=0.0, description="Shoulder PD proportional gain, V/rad.")
     shoulder_kd: float = Field(0.5, ge=0.0, description="Shoulder PD derivative gain, V s/rad.")
-    q_min: Quad = Field(
-        Q_MIN, description="Lower joint bounds (ankle, knee, hip, arm), rad: NMPC bounds - 0.10."
-    )
-    q_max: Quad = Field(
-        Q_MAX, description="Upper joint bounds (ankle, knee, hip, arm), rad: NMPC bounds + 0.10."
-    )
-    max_rate: float = Field(
-        10.0 * math.pi, gt=0.0, description="Stop when any joint rate exceeds this, rad/s."
-    )
+    q_min: Quad = Field(Q_MIN, description="Lower joint bounds (ankle, knee, hip, arm), rad: NMPC bounds - 0.10.")
+    q_max: Quad = Field(Q_MAX, description="Upper joint bounds (ankle, knee, hip, arm), rad: NMPC bounds + 0.10.")
+    max_rate: float = Field(10.0 * math.pi, gt=0.0, description="Stop when any joint rate exceeds this, rad/s.")
     fall_pitch: float = Field(
         1.0, gt=0.0, description="Stop when |torso pitch| = |ankle + knee + hip| exceeds this, rad."
     )
@@ -155,9 +129,7 @@ class DynamixelConfig(_Frozen):
         description="'drive': a joint PID drives to the start pose; 'prompt': an operator places the robot.",
     )
     reset_kp: float = Field(30.0, ge=0.0, description="Reset PID proportional gain, V/rad.")
-    reset_ki: float = Field(
-        40.0, ge=0.0, description="Reset PID integral gain (holds against gravity), V/(rad s)."
-    )
+    reset_ki: float = Field(40.0, ge=0.0, description="Reset PID integral gain (holds against gravity), V/(rad s).")
     reset_kd: float = Field(0.5, ge=0.0, description="Reset PID derivative gain, V s/rad.")
     reset_voltage: float = Field(8.0, gt=0.0, description="Voltage limit while driving to the start pose, V.")
     reset_ramp_s: float = Field(

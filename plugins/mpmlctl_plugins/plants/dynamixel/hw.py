@@ -48,18 +48,14 @@ def scan(port: str, baudrate: int = 1_000_000, latency_timer_ms: float = 4.0) ->
     bus.open()
     try:
         found = bus.broadcast_ping()
-        return [
-            _info(bus, servo_id, model, firmware) for servo_id, (model, firmware) in sorted(found.items())
-        ]
+        return [_info(bus, servo_id, model, firmware) for servo_id, (model, firmware) in sorted(found.items())]
     finally:
         bus.close()
 
 
 def check(config: DynamixelConfig) -> list[str]:
     """Problems between a profile's servo configuration and the bus (empty: ready to run). Read-only."""
-    bus = ServoBus(
-        config.port, config.baudrate, retries=config.retries, latency_timer_ms=config.latency_timer_ms
-    )
+    bus = ServoBus(config.port, config.baudrate, retries=config.retries, latency_timer_ms=config.latency_timer_ms)
     try:
         bus.open()
     except HardwareError as exc:
@@ -74,8 +70,7 @@ def check(config: DynamixelConfig) -> list[str]:
                 continue
             if model != config.model_number:
                 problems.append(
-                    f"{where}: model {model} ({ct.MODEL_NAMES.get(model, '?')}), "
-                    f"expected {config.model_number}"
+                    f"{where}: model {model} ({ct.MODEL_NAMES.get(model, '?')}), expected {config.model_number}"
                 )
             try:
                 firmware = bus.read_field(servo.id, ct.FIRMWARE_VERSION)
@@ -86,17 +81,11 @@ def check(config: DynamixelConfig) -> list[str]:
             if firmware < 38:
                 problems.append(f"{where}: firmware v{firmware} has no Bus Watchdog (needs v38 or later)")
             if info.hardware_error:
-                problems.append(
-                    f"{where}: Hardware Error Status 0x{info.hardware_error:02x}; reboot the servo"
-                )
+                problems.append(f"{where}: Hardware Error Status 0x{info.hardware_error:02x}; reboot the servo")
             if info.temperature > config.temperature_limit:
-                problems.append(
-                    f"{where}: {info.temperature:.0f} degC above the limit {config.temperature_limit}"
-                )
+                problems.append(f"{where}: {info.temperature:.0f} degC above the limit {config.temperature_limit}")
             if info.input_voltage < config.min_input_voltage:
-                problems.append(
-                    f"{where}: input voltage {info.input_voltage:.1f} V below {config.min_input_voltage} V"
-                )
+                problems.append(f"{where}: input voltage {info.input_voltage:.1f} V below {config.min_input_voltage} V")
             if info.torque_enabled:
                 problems.append(f"{where}: torque is on (another program is driving it?)")
             limit = bus.read_field(servo.id, ct.TEMPERATURE_LIMIT)

@@ -208,23 +208,17 @@ class DynamixelPlant:
         if self._closed:
             raise HardwareError("the Dynamixel plant is closed; create a new one")
         if self._stopped is not None:
-            raise HardwareError(
-                f"the Dynamixel plant stopped earlier ({self._stopped}); fix the cause and restart"
-            )
+            raise HardwareError(f"the Dynamixel plant stopped earlier ({self._stopped}); fix the cause and restart")
 
     # ---- bus helpers
     def _read(self, give_up_at: float) -> Reading:
         """One Sync Read of 126..146 on all servos; BusError when it fails after its retries."""
-        data, errors = self._bus.sync_read(
-            self._ids, ct.SENSOR_START, ct.SENSOR_LENGTH, give_up_at=give_up_at
-        )
+        data, errors = self._bus.sync_read(self._ids, ct.SENSOR_START, ct.SENSOR_LENGTH, give_up_at=give_up_at)
         end = time.monotonic()
 
         def field(f: ct.Field) -> FloatArray:
             start = f.address - ct.SENSOR_START
-            return np.array(
-                [ct.decode(f, data[i][start : start + f.size]) for i in self._ids], dtype=np.float64
-            )
+            return np.array([ct.decode(f, data[i][start : start + f.size]) for i in self._ids], dtype=np.float64)
 
         horn = (field(ct.PRESENT_POSITION) - ct.POSITION_CENTER) * ct.RAD_PER_PULSE
         reading = Reading(
@@ -277,17 +271,13 @@ class DynamixelPlant:
         assert self._reading is not None
         v_in = np.maximum(self._reading.input_voltage, 1.0)
         servo_u = self._direction * u[self._joint]
-        pwm = np.clip(
-            np.rint(servo_u / v_in * ct.PWM_FULL_SCALE), -self.config.pwm_limit, self.config.pwm_limit
-        )
+        pwm = np.clip(np.rint(servo_u / v_in * ct.PWM_FULL_SCALE), -self.config.pwm_limit, self.config.pwm_limit)
         command = {servo_id: int(p) for servo_id, p in zip(self._ids, pwm, strict=True)}
         if self.config.dry_run:
-            log.info(
-                "dry run: would send Goal PWM %s (joint voltages %s V)", command, np.round(u, 3).tolist()
-            )
+            log.info("dry run: would send Goal PWM %s (joint voltages %s V)", command, np.round(u, 3).tolist())
             return
-        if time.monotonic() - self._bus.last_transaction > self.config.watchdog_s:
-            self._rearm_watchdog()
+        if time.monotonic() - self._bus.last_transaction > 0.5 * self.config.watchdog_s:
+            self._rearm_watchdog()  # half the time: the servo's clock and ours do not start together
         try:
             self._bus.sync_write(ct.GOAL_PWM, command)
         except BusError as exc:
@@ -302,10 +292,7 @@ class DynamixelPlant:
     def _voltages(self, u: FloatArray, q: FloatArray, qdot: FloatArray) -> FloatArray:
         v = np.clip(u, -self.config.voltage_limit, self.config.voltage_limit)
         if self.config.shoulder == "pd":
-            arm = (
-                self.config.shoulder_kp * (self.config.shoulder_target - q[3])
-                - self.config.shoulder_kd * qdot[3]
-            )
+            arm = self.config.shoulder_kp * (self.config.shoulder_target - q[3]) - self.config.shoulder_kd * qdot[3]
             v[3] = float(np.clip(arm, -self.config.voltage_limit, self.config.voltage_limit))
         return v
 
@@ -355,13 +342,9 @@ class DynamixelPlant:
             reading = self._sense()
             q, qdot = self._joint_state(reading)
             ramp = 1.0 if c.reset_ramp_s == 0.0 else min(1.0, (reading.time - start) / c.reset_ramp_s)
-            set_point = q_start + (target - q_start) * (
-                3.0 * ramp**2 - 2.0 * ramp**3
-            )  # smooth start and stop
+            set_point = q_start + (target - q_start) * (3.0 * ramp**2 - 2.0 * ramp**3)  # smooth start and stop
             self._observe(reading)  # safety limits apply while driving too
-            if np.all(np.abs(q - target) < c.reset_tolerance) and np.all(
-                np.abs(qdot) < c.reset_rate_tolerance
-            ):
+            if np.all(np.abs(q - target) < c.reset_tolerance) and np.all(np.abs(qdot) < c.reset_rate_tolerance):
                 settled += 1
                 if settled >= SETTLED_READS:
                     return reading

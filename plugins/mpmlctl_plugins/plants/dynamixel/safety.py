@@ -55,9 +55,7 @@ def limit_problem(reading: Reading, q: FloatArray, qdot: FloatArray, config: Dyn
         return f"fall: torso pitch {pitch:+.3f} rad beyond +-{config.fall_pitch} rad"
     for j, name in enumerate(JOINTS):
         if not config.q_min[j] <= q[j] <= config.q_max[j]:
-            return (
-                f"{name} angle {q[j]:+.3f} rad outside its bounds [{config.q_min[j]}, {config.q_max[j]}] rad"
-            )
+            return f"{name} angle {q[j]:+.3f} rad outside its bounds [{config.q_min[j]}, {config.q_max[j]}] rad"
     fastest = int(np.argmax(np.abs(qdot)))
     if abs(qdot[fastest]) > config.max_rate:
         return f"{JOINTS[fastest]} rate {qdot[fastest]:+.2f} rad/s beyond +-{config.max_rate:.2f} rad/s"
@@ -81,9 +79,7 @@ def limit_problem(reading: Reading, q: FloatArray, qdot: FloatArray, config: Dyn
             f"{config.min_input_voltage} V: check the power supply"
         )
     if reading.alert:
-        return (
-            "a servo reports a hardware error (alert bit): read Hardware Error Status (70), reboot the servo"
-        )
+        return "a servo reports a hardware error (alert bit): read Hardware Error Status (70), reboot the servo"
     return None
 
 

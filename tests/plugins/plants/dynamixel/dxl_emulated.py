@@ -44,6 +44,7 @@ def _child(
             command, *args = conn.recv()
             if command == "stop":
                 break
+            emulator.settle()  # packets still in the pty are handled before the question
             with emulator.lock:
                 if command == "torque":
                     conn.send({i: s.torque_enabled for i, s in emulator.servos.items()})
@@ -114,8 +115,15 @@ def launcher(tmp_path: Path, started: list[EmulatorProcess]) -> Launcher:
 
 
 def fast_config(port: str, **overrides: Any) -> DynamixelConfig:
-    """Defaults, with a short reset ramp so that tests starting at the pose settle quickly."""
-    return DynamixelConfig(port=port, reset_ramp_s=0.3, **overrides)
+    """Defaults, except: a short reset ramp (tests start at the pose), a pty's latency (no USB adapter),
+    and a loss timeout and retries that ride out the test machine's own stalls. Measured on the shared
+    2-core machine: an emulator process (with or without physics) sometimes answers 100-150 ms late
+    (p99.9 of sync reads about 20-100 ms), which a real bus does not do. Tests of the loss timeout
+    set ``comm_loss_timeout`` themselves.
+    """
+    settings: dict[str, Any] = {"reset_ramp_s": 0.3, "latency_timer_ms": 2.0, "comm_loss_timeout": 1.0, "retries": 10}
+    settings.update(overrides)
+    return DynamixelConfig(port=port, **settings)
 
 
 def hold(q: np.ndarray, qdot: np.ndarray, target: np.ndarray = STANDING) -> np.ndarray:

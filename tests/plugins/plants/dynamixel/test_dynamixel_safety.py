@@ -64,10 +64,11 @@ def test_a_vanished_port_is_a_hardware_error(launch: Launcher) -> None:
 def test_a_fall_switches_torque_off(launch: Launcher) -> None:
     emu = launch()
     with DynamixelPlant(fast_config(emu.port)) as plant:
-        plant.reset(STANDING)
-        with pytest.raises(HardwareError, match=r"fall: torso pitch .* torque switched off"):
+        obs = plant.reset(STANDING)
+        lean = STANDING + np.array([0.0, 0.0, 1.2, 0.0])  # the hip pitches the torso forward beyond 1 rad
+        with pytest.raises(HardwareError, match=r"fall: torso pitch \+1\.0.* torque switched off"):
             for _ in range(200):
-                plant.step(np.zeros(4))  # unpowered, Leo tips over
+                obs = plant.step(hold(obs.q, obs.qdot, lean))
         assert not any(emu.torque().values())
 
 

@@ -1,0 +1,98 @@
+"""NMPC benchmark: closed-loop step time, cold and warm build, and the speed-up over plain sqpmethod.
+
+- ``nmpc.step_ms``: ``act`` (feedback + preparation) over >= 1000 closed-loop steps on the ideal plant.
+- ``nmpc.build_s.cold`` / ``.warm``: a fresh process building the controller with an empty / a filled
+  compile cache (imports included, interpreter start-up excluded).
+- ``nmpc.speedup_vs_plain_sqp``: the same problem (same integrator, objective, bounds) through CasADi's
+  ``nlpsol("sqpmethod")``, one iteration per call, uncompiled, warm-started; median time per call
+  divided by the NMPC's median step time.
+"""
+
+from __future__ import annotations
+
+import importlib
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from typing import Any
+
+import numpy as np
+
+from mpmlctl.bench import BenchContext, Figure, benchmark
+from mpmlctl.leo import params
+from mpmlctl.registry import load_plugin
+
+_BUILD = """
+import time
+start = time.perf_counter()
+from mpmlctl.registry import load_plugin
+cls = load_plugin("controllers", "nmpc")
+cls(cls.Config())
+print(time.perf_counter() - start)
+"""
+
+
+def _build_seconds(cache: str) -> float:
+    env = {**os.environ, "MPMLCTL_CACHE_DIR": cache}
+    out = subprocess.run([sys.executable, "-c", _BUILD], env=env, capture_output=True, text=True, check=True)
+    return float(out.stdout.strip().splitlines()[-1])
+
+
+def _closed_loop(ctx: BenchContext) -> tuple[list[float], list[tuple[np.ndarray, float]]]:
+    """Seconds per ``act`` over alternating episodes from both start poses; the visited (x, h_ref)."""
+    nmpc: Any = load_plugin("controllers", "nmpc")
+    plant_cls: Any = load_plugin("plants", "ideal")
+    controller = nmpc(nmpc.Config())
+    plant = plant_cls(plant_cls.Config())
+    from mpmlctl.task import TaskConfig, next_setpoint
+
+    task = TaskConfig()
+    episodes = 1 if ctx.quick else 3
+    samples: list[float] = []
+    visited: list[tuple[np.ndarray, float]] = []
+    for episode in range(episodes):
+        pose = episode % 2
+        obs = plant.reset(params.START_POSES[pose])
+        h_ref = params.START_SETPOINTS[pose]
+        controller.reset(obs, h_ref)
+        for _ in range(500):
+            start = time.perf_counter()
+            u = controller.act(obs, h_ref)
+            samples.append(time.perf_counter() - start)
+            visited.append((obs.x, h_ref))
+            obs = plant.step(u)
+            h_ref = next_setpoint(obs.q, obs.qdot, h_ref, task)
+    return samples, visited
+
+
+def _plain_sqp_seconds(visited: list[tuple[np.ndarray, float]], calls: int) -> list[float]:
+    """One sqpmethod iteration per call on the same multiple-shooting NLP, uncompiled."""
+    nmpc: Any = load_plugin("controllers", "nmpc")
+    # The reference NLP is built by the plugin itself (module found through its entry point).
+    baseline = importlib.import_module(f"{nmpc.__module__}.baseline")
+    solver = baseline.plain_sqp(nmpc.Config(), visited[0][0])
+    samples = []
+    for x, h_ref in visited[:calls]:
+        start = time.perf_counter()
+        solver.step(x, h_ref)
+        samples.append(time.perf_counter() - start)
+    return samples
+
+
+@benchmark("nmpc")
+def bench_nmpc(ctx: BenchContext) -> list[Figure]:
+    with tempfile.TemporaryDirectory() as cache:
+        cold = _build_seconds(cache)
+        warm = [_build_seconds(cache) for _ in range(1 if ctx.quick else 3)]
+    steps, visited = _closed_loop(ctx)
+    plain = _plain_sqp_seconds(visited, 10 if ctx.quick else 50)
+    speedup = float(np.median(plain) / np.median(steps))
+    return [
+        *Figure.ms("nmpc.step_ms", steps),
+        Figure("nmpc.build_s.cold", cold, "s", (cold,)),
+        Figure.seconds("nmpc.build_s.warm", warm),
+        *Figure.ms("nmpc.plain_sqp_ms", plain),
+        Figure("nmpc.speedup_vs_plain_sqp", speedup, "x", (speedup,)),
+    ]

@@ -1,0 +1,185 @@
+"""Behaviour of the NMPC plugin: squatting, bounds, fallback, warm start, determinism, snapshot."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+from mpmlctl_plugins.controllers.nmpc import NmpcConfig, NmpcController
+from mpmlctl_plugins.controllers.nmpc.qp import QpResult
+from pydantic import ValidationError
+
+from mpmlctl.conformance import check_controller
+from mpmlctl.leo import params
+from mpmlctl.registry import load_plugin
+
+from .conftest import observation, squat_episode
+
+STANDING = np.r_[params.STANDING, np.zeros(4)]
+SITTING = np.r_[params.SITTING, np.zeros(4)]
+
+
+def test_entry_point_and_conformance(controller: NmpcController) -> None:
+    assert load_plugin("controllers", "nmpc") is NmpcController
+    check_controller(NmpcController, NmpcConfig())
+
+
+def test_config_rejects_bad_values() -> None:
+    with pytest.raises(ValidationError):
+        NmpcConfig(q_lower=(0.0, 0.0, 0.0, 0.0), q_upper=(1.0, -1.0, 1.0, 1.0))
+    with pytest.raises(ValidationError):
+        NmpcConfig(horizon=1.0)  # type: ignore[call-arg]
+    with pytest.raises(ValidationError):
+        NmpcConfig(intervals=100, horizon_s=1.0)
+
+
+@pytest.mark.parametrize("pose", [0, 1], ids=["sitting", "standing"])
+def test_idealized_model_squats(controller: NmpcController, pose: int) -> None:
+    result = squat_episode(controller, pose)
+    assert result["failed"] == 0.0
+    assert result["violations"] == 0
+    assert result["switches"] >= 6  # FACTS section 6: 3 squats in 15 s
+    assert result["fallbacks"] == 0
+
+
+def test_coulomb_friction_stalls_short_of_the_setpoints(controller: NmpcController) -> None:
+    """Paper Table I: with 0.2 V Coulomb friction the NMPC reaches neither switching point."""
+    for pose in (0, 1):
+        result = squat_episode(controller, pose, friction=0.2, steps=300)
+        assert result["failed"] == 0.0
+        assert result["switches"] == 0
+
+
+box_low = np.r_[params.Q_LOWER, [-10.0] * 4]
+box_high = np.r_[params.Q_UPPER, [10.0] * 4]
+
+
+@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(
+    fractions=st.lists(st.floats(-0.05, 1.05), min_size=8, max_size=8),
+    h_ref=st.sampled_from([params.H_LOW, params.H_HIGH]),
+)
+def test_controls_within_bounds_in_and_slightly_outside_the_box(
+    controller: NmpcController, fractions: list[float], h_ref: float
+) -> None:
+    x = box_low + np.asarray(fractions) * (box_high - box_low)
+    controller.reset(observation(STANDING), params.H_LOW)
+    u = controller.act(observation(x), h_ref)
+    assert u.shape == (4,)
+    assert np.all(np.isfinite(u))
+    assert np.all(np.abs(u) <= controller.config.u_max)
+    u = controller.act(observation(x + 0.01), h_ref)
+    assert np.all(np.isfinite(u)) and np.all(np.abs(u) <= controller.config.u_max)
+
+
+def _expected_fallback(controller: NmpcController) -> np.ndarray:
+    """The first control of the shifted previous plan: what a fallback must return."""
+    u_max = controller.config.u_max
+    return np.asarray(np.clip(controller.rti.U[0], -u_max, u_max), dtype=float)
+
+
+def test_fallback_on_nan_state(controller: NmpcController) -> None:
+    controller.reset(observation(STANDING), params.H_LOW)
+    controller.act(observation(STANDING), params.H_LOW)
+    expected = _expected_fallback(controller)
+    total = controller.info["fallback_total"]
+    x = STANDING.copy()
+    x[5] = np.nan
+    u = controller.act(observation(x), params.H_LOW)
+    assert np.array_equal(u, expected)
+    assert controller.info["fallback"] == 1.0
+    assert controller.info["fallback_total"] == total + 1
+
+
+def test_fallback_on_qp_failure(controller: NmpcController, monkeypatch: pytest.MonkeyPatch) -> None:
+    controller.reset(observation(SITTING), params.H_HIGH)
+    controller.act(observation(SITTING), params.H_HIGH)
+    expected = _expected_fallback(controller)
+    plan = controller.rti.X.copy()
+    monkeypatch.setattr(controller.rti.qp, "solve", lambda qp: QpResult(np.full(qp.g.size, np.nan), False, 7))
+    u = controller.act(observation(SITTING), params.H_HIGH)
+    assert np.array_equal(u, expected)
+    assert controller.info["fallback"] == 1.0 and controller.info["qp_iter"] == 7.0
+    # The failed iteration left the plan alone (it was only shifted).
+    shifted = plan.copy()
+    shifted[:-1] += controller.rti.theta * (plan[1:] - plan[:-1])
+    np.testing.assert_array_equal(controller.rti.X, shifted)
+
+
+def test_fallback_on_non_finite_linearisation(controller: NmpcController, monkeypatch: pytest.MonkeyPatch) -> None:
+    controller.reset(observation(STANDING), params.H_LOW)
+    controller.act(observation(STANDING), params.H_LOW)
+    expected = _expected_fallback(controller)
+    real = controller.rti.linearize
+
+    def poisoned(*args: np.ndarray) -> list[np.ndarray]:
+        out = real(*args)
+        out[1][3] = np.inf
+        return out
+
+    monkeypatch.setattr(controller.rti, "linearize", poisoned)
+    u = controller.act(observation(STANDING), params.H_LOW)
+    assert np.array_equal(u, expected) and controller.info["fallback"] == 1.0
+
+
+def test_fallback_on_time_out(make_controller: Callable[..., NmpcController]) -> None:
+    ctrl = make_controller(max_step_ms=1e-6)
+    ctrl.reset(observation(SITTING), params.H_HIGH)
+    expected = _expected_fallback(ctrl)
+    plan = ctrl.rti.U.copy()
+    u = ctrl.act(observation(SITTING), params.H_HIGH)
+    assert np.array_equal(u, expected)
+    assert ctrl.info["fallback"] == 1.0 and ctrl.info["timeout"] == 1.0
+    shifted = plan.copy()
+    shifted[:-1] += ctrl.rti.theta * (plan[1:] - plan[:-1])
+    np.testing.assert_array_equal(ctrl.rti.U, shifted)
+
+
+def test_warm_start_reduces_the_work(controller: NmpcController) -> None:
+    """At step k+1 of a closed loop, the shifted plan needs a smaller step and fewer QP iterations."""
+    from mpmlctl_plugins.plants.ideal import IdealPlant, IdealPlantConfig
+
+    plant = IdealPlant(IdealPlantConfig())
+    obs = plant.reset(params.SITTING)
+    controller.reset(obs, params.H_HIGH)
+    for _ in range(20):
+        obs = plant.step(controller.act(obs, params.H_HIGH))
+    warm_state = controller.snapshot()
+    controller.act(obs, params.H_HIGH)
+    warm = dict(controller.info)
+    controller.restore(warm_state)
+    controller.rti.initialize(obs.x)  # cold: every node at x0, holding voltages, no active set
+    controller.act(obs, params.H_HIGH)
+    cold = dict(controller.info)
+    assert warm["step_norm"] < 0.2 * cold["step_norm"]
+    assert warm["defect"] < 0.2 * cold["defect"]
+    assert warm["qp_iter"] < cold["qp_iter"]
+
+
+def test_deterministic_and_restorable(make_controller: Callable[..., NmpcController]) -> None:
+    first, second = make_controller(), make_controller()
+    xs = [SITTING + 0.01 * np.sin(np.arange(8) + k) for k in range(6)]
+    for ctrl in (first, second):
+        ctrl.reset(observation(xs[0]), params.H_HIGH)
+    outs = [[c.act(observation(x), params.H_HIGH) for x in xs[:3]] for c in (first, second)]
+    for a, b in zip(*outs, strict=True):
+        assert np.array_equal(a, b)
+    state = first.snapshot()
+    expected = [first.act(observation(x), params.H_HIGH) for x in xs[3:]]
+    second.restore(state)
+    assert all(
+        np.array_equal(second.act(observation(x), params.H_HIGH), e) for x, e in zip(xs[3:], expected, strict=True)
+    )
+
+
+def test_rate_of_control_change_bound(make_controller: Callable[..., NmpcController]) -> None:
+    ctrl = make_controller(udot_max=10.0)
+    ctrl.reset(observation(STANDING), params.H_LOW)
+    previous = ctrl.rti.u_prev.copy()
+    for _ in range(5):
+        u = ctrl.act(observation(STANDING), params.H_LOW)
+        assert np.all(np.abs(u - previous) <= 10.0 * ctrl.config.control_period + 1e-6)
+        previous = u

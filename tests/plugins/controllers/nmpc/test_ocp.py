@@ -1,0 +1,70 @@
+"""The shooting-interval integrator: accuracy against fine RK4 and exact sensitivities."""
+
+from __future__ import annotations
+
+import casadi as ca
+import numpy as np
+import pytest
+from mpmlctl_plugins.controllers.nmpc import NmpcConfig, ocp
+
+from mpmlctl.leo import params
+from mpmlctl.leo.dynamics import leo_rhs
+from mpmlctl.leo.integrate import rk4_control_step
+
+
+def _cases() -> list[tuple[np.ndarray, np.ndarray]]:
+    rng = np.random.default_rng(4)
+    cases = []
+    for _ in range(8):
+        q = params.SITTING + rng.uniform(0, 1) * (params.STANDING - params.SITTING)
+        cases.append((np.r_[q, rng.normal(0, 0.5, 4)], rng.uniform(-4, 4, 4)))
+    return cases
+
+
+@pytest.mark.parametrize(
+    ("integrator", "steps", "tolerance"), [("radau", 2, 3e-3), ("radau", 1, 3e-2), ("rk4", 10, 2e-3)]
+)
+def test_interval_matches_fine_rk4(integrator: str, steps: int, tolerance: float) -> None:
+    cfg = NmpcConfig(integrator=integrator, integrator_steps=steps, newton_iterations=5 if steps == 1 else 3)  # type: ignore[arg-type, unused-ignore]
+    rhs = leo_rhs()
+    interval = ocp.interval_function(rhs, cfg)
+    reference = rk4_control_step(rhs, cfg.interval_s, 400)
+    for x, u in _cases():
+        got = np.asarray(interval(x, u)[0]).ravel()
+        want = np.asarray(reference(x, u)).ravel()
+        assert np.max(np.abs(got[:4] - want[:4])) < tolerance
+
+
+def test_radau_sensitivities_match_finite_differences() -> None:
+    cfg = NmpcConfig(newton_iterations=8)
+    interval = ocp.interval_function(leo_rhs(), cfg)
+    x, u = _cases()[0]
+    z = np.r_[x, u]
+    S = np.asarray(interval(x, u)[1])
+    eps = 1e-6
+    fd = np.zeros_like(S)
+    for j in range(12):
+        step = np.zeros(12)
+        step[j] = eps
+        hi = np.asarray(interval((z + step)[:8], (z + step)[8:])[0]).ravel()
+        lo = np.asarray(interval((z - step)[:8], (z - step)[8:])[0]).ravel()
+        fd[:, j] = (hi - lo) / (2 * eps)
+    assert np.max(np.abs(S - fd)) < 1e-4 * max(1.0, np.max(np.abs(fd)))
+
+
+def test_hold_voltage_keeps_the_robot_still() -> None:
+    rhs = leo_rhs()
+    for pose in params.START_POSES:
+        x = np.r_[pose, np.zeros(4)]
+        u = ocp.hold_voltage(rhs, x)
+        assert np.max(np.abs(np.asarray(rhs(x, u)).ravel()[4:])) < 1e-9
+
+
+def test_residuals_follow_the_task_cost() -> None:
+    from mpmlctl.task import COST_SCALE, cost
+
+    res = ocp.residuals(NmpcConfig())
+    x = np.r_[params.STANDING, 0.1, -0.2, 0.3, 0.05]
+    r = np.asarray(res(x, params.H_LOW)[0]).ravel()
+    assert COST_SCALE * float(r @ r) == pytest.approx(cost(x[:4], x[4:], params.H_LOW), rel=1e-9)
+    _ = ca  # casadi is imported for the interval functions above

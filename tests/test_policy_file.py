@@ -1,0 +1,165 @@
+"""Export and evaluation of policy files: exact round trip, and every kind of bad file refused."""
+
+from __future__ import annotations
+
+import io
+import json
+import subprocess
+import sys
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from mpmlctl.cli import app
+from mpmlctl.policy_file import POLICY_PREFIX, _digest
+
+FAST = """description = "fast learner profile for tests"
+[plant]
+plugin = "ideal"
+friction = "coulomb"
+[learner]
+plugin = "dpg"
+[task]
+episode_duration = 0.9
+[training]
+test_every_episodes = 2
+checkpoint_every_episodes = 2
+"""
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
+    root = tmp_path_factory.mktemp("export")
+    profile = root / "fast.toml"
+    profile.write_text(FAST)
+    runner = CliRunner()
+    result = runner.invoke(app, ["train", "-p", str(profile), "--steps", "900", "--seed", "5", "--out", str(root)])
+    assert result.exit_code == 0, result.output
+    (run,) = (root / "fast").iterdir()
+    policy = root / "fast.policy"
+    result = runner.invoke(app, ["export", str(run), "-o", str(policy)])
+    assert result.exit_code == 0, result.output
+    return run, policy
+
+
+def episodes(runner: CliRunner, target: Path) -> list[dict[str, object]]:
+    result = runner.invoke(app, ["eval", str(target), "--json", "--jobs", "1"])
+    assert result.exit_code == 0, result.output
+    rows: list[dict[str, object]] = json.loads(result.stdout)["episodes"]
+    return [{k: v for k, v in r.items() if k != "source"} for r in rows]
+
+
+def test_policy_file_reproduces_the_runs_own_test_episodes(trained: tuple[Path, Path], runner: CliRunner) -> None:
+    run, policy = trained
+    from_policy = episodes(runner, policy)
+    assert from_policy == episodes(runner, run)
+    last = [line.split(",") for line in (run / "metrics.csv").read_text().splitlines()[-2:]]
+    header = (run / "metrics.csv").read_text().splitlines()[0].split(",")
+    for row, ep in zip(last, from_policy, strict=True):
+        recorded = dict(zip(header, row, strict=True))
+        assert int(recorded["switches"]) == ep["switches"]
+        cost = recorded["L_u"] or recorded["L_l"]
+        assert float(cost) == ep["cost_to_switch"]
+        assert float(recorded["rmse"]) == ep["rmse"]
+
+
+def test_policy_file_is_npz_without_pickle(trained: tuple[Path, Path]) -> None:
+    _, policy = trained
+    with np.load(policy, allow_pickle=False) as npz:
+        assert {"meta", "profile"} <= set(npz.files)
+        assert any(name.startswith(POLICY_PREFIX) for name in npz.files)
+
+
+def test_numpy_only_loader_runs_without_the_training_stack(trained: tuple[Path, Path]) -> None:
+    _, policy = trained
+    loader = Path(__file__).resolve().parents[1] / "plugins" / "mpmlctl_plugins" / "learners"
+    code = f"""
+import sys, types, numpy as np
+sys.modules['mpmlctl_plugins'] = types.ModuleType('mpmlctl_plugins'); sys.modules['mpmlctl_plugins'].__path__ = []
+sys.modules['mpmlctl_plugins.learners'] = types.ModuleType('mpmlctl_plugins.learners')
+sys.modules['mpmlctl_plugins.learners'].__path__ = [{str(loader)!r}]
+from mpmlctl_plugins.learners.policy import GreedyPolicy
+npz = np.load({str(policy)!r}, allow_pickle=False)
+policy = GreedyPolicy({{k[7:]: npz[k] for k in npz.files if k.startswith('policy.')}})
+u = policy(policy.input(np.array([0.46, -1.19, 1.03, -0.19]), np.zeros(4), 25.0, 0.28))
+assert u.shape == (4,) and np.all(np.isfinite(u))
+assert not any(m.startswith(('mpmlctl.', 'casadi', 'pybullet', 'pydantic')) for m in sys.modules), sorted(sys.modules)
+"""
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=False)
+    assert result.returncode == 0, result.stderr
+
+
+def rewrite(policy: Path, target: Path, change: Callable[[dict[str, np.ndarray], dict[str, object]], None],
+            fix_checksum: bool = True) -> Path:
+    with np.load(policy, allow_pickle=False) as npz:
+        entries = {k: np.array(npz[k]) for k in npz.files}
+    meta = json.loads(entries.pop("meta").tobytes())
+    arrays = {k[len(POLICY_PREFIX) :]: v for k, v in entries.items() if k.startswith(POLICY_PREFIX)}
+    change(arrays, meta)
+    if fix_checksum:
+        meta["sha256"] = _digest(arrays, entries["profile"].tobytes())
+    buffer = io.BytesIO()
+    np.savez(buffer, meta=np.frombuffer(json.dumps(meta).encode(), np.uint8), profile=entries["profile"],
+             **{POLICY_PREFIX + k: v for k, v in arrays.items()})
+    target.write_bytes(buffer.getvalue())
+    return target
+
+
+def refused(runner: CliRunner, target: Path, *fragments: str) -> None:
+    result = runner.invoke(app, ["eval", str(target), "--jobs", "1"])
+    assert result.exit_code == 2, result.output
+    line = result.stderr.strip()
+    assert len(line.splitlines()) == 1 and "Traceback" not in result.output
+    for fragment in fragments:
+        assert fragment in line, line
+
+
+def test_truncated_policy(trained: tuple[Path, Path], tmp_path: Path, runner: CliRunner) -> None:
+    _, policy = trained
+    cut = tmp_path / "cut.policy"
+    cut.write_bytes(policy.read_bytes()[:-200])
+    refused(runner, cut, "truncated or corrupted")
+
+
+def test_corrupted_weights_fail_the_checksum(trained: tuple[Path, Path], tmp_path: Path, runner: CliRunner) -> None:
+    def flip(arrays: dict[str, np.ndarray], meta: dict[str, object]) -> None:
+        arrays["actor_weights"] = arrays["actor_weights"] + 1e-9
+
+    refused(runner, rewrite(trained[1], tmp_path / "bad.policy", flip, fix_checksum=False), "checksum mismatch")
+
+
+def test_newer_schema(trained: tuple[Path, Path], tmp_path: Path, runner: CliRunner) -> None:
+    def newer(arrays: dict[str, np.ndarray], meta: dict[str, object]) -> None:
+        meta["schema"] = 99
+
+    refused(runner, rewrite(trained[1], tmp_path / "new.policy", newer), "schema 99", "upgrade mpmlctl")
+
+
+def test_other_observation_layout(trained: tuple[Path, Path], tmp_path: Path, runner: CliRunner) -> None:
+    def wider(arrays: dict[str, np.ndarray], meta: dict[str, object]) -> None:
+        arrays["tile_widths"] = arrays["tile_widths"] * 2
+
+    refused(runner, rewrite(trained[1], tmp_path / "layout.policy", wider), "another observation layout",
+            "tile_widths")
+
+
+def test_run_without_a_test_episode(tmp_path: Path, runner: CliRunner, write_profile: Callable[[str, str], Path]) -> None:
+    profile = write_profile("slow", FAST.replace("test_every_episodes = 2", "test_every_episodes = 1000"))
+    result = runner.invoke(app, ["train", "-p", str(profile), "--steps", "2000", "--out", str(tmp_path / "r")])
+    assert result.exit_code == 0
+    (run,) = (tmp_path / "r" / "slow").iterdir()
+    for folder in [run / "final", *(run / "checkpoints").iterdir()]:  # as if killed before the first test pair
+        import shutil
+
+        shutil.rmtree(folder)
+    refused(runner, run, "no completed test episode")
+
+
+def test_neither_run_nor_policy(tmp_path: Path, runner: CliRunner) -> None:
+    refused(runner, tmp_path, "neither a run folder", "nor a policy file")
+    text = tmp_path / "notes.txt"
+    text.write_text("hello")
+    refused(runner, text, "not a readable policy file")

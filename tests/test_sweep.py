@@ -1,0 +1,205 @@
+"""Sweeps: a small grid on the local pool and on Ray with identical per-cell results, resume, killed cells."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from mpmlctl.cli import app
+from mpmlctl.runs import load_checkpoint
+
+BASE = """description = "fast sweep base for tests"
+[plant]
+plugin = "ideal"
+friction = "coulomb"
+[learner]
+plugin = "mpml"
+[controller]
+plugin = "pd"
+[task]
+episode_duration = 0.6
+[training]
+test_every_episodes = 2
+checkpoint_every_episodes = 1
+"""
+GRID = ["--learners", "cal,dpg", "--sigma", "0.005,0.1", "--seeds", "2", "--steps", "120"]
+
+
+@pytest.fixture
+def base(write_profile: Callable[[str, str], Path]) -> Path:
+    return write_profile("base", BASE.replace('plugin = "pd"', 'plugin = "nmpc"'))
+
+
+def cell_results(folder: Path) -> dict[str, tuple[str, dict[str, np.ndarray]]]:
+    out = {}
+    for final in sorted(folder.glob("runs/*/*/final")):
+        ckpt = load_checkpoint(final)
+        out[str(final.parent.relative_to(folder))] = ((final / "metrics.csv").read_text(), ckpt.arrays)
+    return out
+
+
+def same(a: dict[str, tuple[str, dict[str, np.ndarray]]], b: dict[str, tuple[str, dict[str, np.ndarray]]]) -> bool:
+    return a.keys() == b.keys() and all(
+        a[k][0] == b[k][0]
+        and a[k][1].keys() == b[k][1].keys()
+        and all(np.array_equal(a[k][1][n], b[k][1][n]) for n in a[k][1])
+        for k in a
+    )
+
+
+@pytest.fixture(scope="module")
+def local_sweep(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    folder = tmp_path_factory.mktemp("local")
+    profile = folder / "base.toml"
+    profile.write_text(BASE.replace('plugin = "pd"', 'plugin = "nmpc"'))
+    result = CliRunner().invoke(app, ["sweep", "-p", str(profile), *GRID, "--jobs", "2", "--out", str(folder / "sw")])
+    assert result.exit_code == 0, result.output
+    return folder / "sw"
+
+
+def test_local_grid_makes_one_run_folder_per_cell(local_sweep: Path) -> None:
+    manifest = json.loads((local_sweep / "sweep.json").read_text())
+    assert len(manifest["cells"]) == 2 * 2 * 2
+    results = cell_results(local_sweep)
+    assert len(results) == 8
+    assert {Path(k).parts[1] for k in results} == {
+        "base-cal-sigma0.005",
+        "base-cal-sigma0.1",
+        "base-dpg-sigma0.005",
+        "base-dpg-sigma0.1",
+    }
+    dpg_profile = (local_sweep / "profiles" / "base-dpg-sigma0.1.toml").read_text()
+    assert "[controller]" not in dpg_profile and "ou_sigma = 0.1" in dpg_profile
+
+
+def test_summary_table_and_figure(local_sweep: Path, runner: CliRunner) -> None:
+    result = runner.invoke(app, ["sweep", "--summary", str(local_sweep), "--json"])
+    assert result.exit_code == 0, result.output
+    rows = {r["profile"]: r for r in json.loads(result.stdout)}
+    assert all(r["seeds_done"] == 2 and r["seeds_failed"] == 0 for r in rows.values())
+    assert (local_sweep / "safety.png").stat().st_size > 10_000
+
+
+def test_ray_gives_identical_cells(local_sweep: Path, tmp_path: Path, base: Path) -> None:
+    pytest.importorskip("ray")
+    result = CliRunner().invoke(
+        app, ["sweep", "-p", str(base), *GRID, "--executor", "ray", "--jobs", "2", "--out", str(tmp_path / "ray")]
+    )
+    assert result.exit_code == 0, result.output
+    assert same(cell_results(local_sweep), cell_results(tmp_path / "ray"))
+
+
+def test_rerun_skips_completed_cells(local_sweep: Path, runner: CliRunner) -> None:
+    before = {p: p.stat().st_mtime_ns for p in local_sweep.glob("runs/*/*/final/meta.json")}
+    profile = local_sweep.parent / "base.toml"
+    result = runner.invoke(app, ["sweep", "-p", str(profile), *GRID, "--out", str(local_sweep)])
+    assert result.exit_code == 0, result.output
+    assert before == {p: p.stat().st_mtime_ns for p in local_sweep.glob("runs/*/*/final/meta.json")}
+
+
+def test_different_grid_in_same_folder_is_refused(local_sweep: Path, runner: CliRunner) -> None:
+    profile = local_sweep.parent / "base.toml"
+    result = runner.invoke(
+        app, ["sweep", "-p", str(profile), "--sigma", "0.2", "--seeds", "1", "--out", str(local_sweep)]
+    )
+    assert result.exit_code == 2 and "holds a different sweep" in result.stderr
+
+
+def _train_pids(marker: str) -> list[int]:
+    pids = []
+    for entry in Path("/proc").iterdir():
+        if entry.name.isdigit():
+            try:
+                cmd = (entry / "cmdline").read_bytes().split(b"\0")
+            except OSError:
+                continue
+            if b"train" in cmd and any(marker.encode() in part for part in cmd):
+                pids.append(int(entry.name))
+    return pids
+
+
+def test_interrupted_sweep_resumes_and_killed_cell_is_retried(local_sweep: Path, tmp_path: Path, base: Path) -> None:
+    out = tmp_path / "killed"
+    cmd = [
+        sys.executable,
+        "-m",
+        "mpmlctl",
+        "sweep",
+        "-p",
+        str(base),
+        *GRID,
+        "--jobs",
+        "2",
+        "--retries",
+        "1",
+        "--out",
+        str(out),
+    ]
+    driver = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+    killed = False
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and not killed:  # SIGKILL one training process mid-cell
+        if any(out.glob("runs/*/*/checkpoints/0*/meta.json")):
+            for pid in _train_pids(str(out)):
+                os.kill(pid, signal.SIGKILL)
+                killed = True
+                break
+        time.sleep(0.01)
+    assert killed
+    while time.monotonic() < deadline and len(list(out.glob("runs/*/*/final"))) < 3:
+        time.sleep(0.01)
+    os.killpg(driver.pid, signal.SIGKILL)  # the whole sweep is interrupted
+    driver.wait()
+    status = json.loads((out / "status.json").read_text())
+    assert any(s.get("attempts", 0) >= 1 and "exit code -9" in s.get("error", "") for s in status.values())
+    result = CliRunner().invoke(app, ["sweep", "-p", str(base), *GRID, "--jobs", "2", "--out", str(out)])
+    assert result.exit_code == 0, result.output
+    assert same(cell_results(local_sweep), cell_results(out))
+
+
+def test_killed_cell_without_retries_is_marked_failed(tmp_path: Path, base: Path, runner: CliRunner) -> None:
+    out = tmp_path / "failing"
+    cmd = [
+        sys.executable,
+        "-m",
+        "mpmlctl",
+        "sweep",
+        "-p",
+        str(base),
+        "--learners",
+        "cal",
+        "--seeds",
+        "2",
+        "--steps",
+        "120",
+        "--jobs",
+        "1",
+        "--retries",
+        "0",
+        "--out",
+        str(out),
+        "--json",
+    ]
+    driver = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+    deadline = time.monotonic() + 120
+    killed = False
+    while time.monotonic() < deadline and not killed:
+        for pid in _train_pids(str(out)):
+            os.kill(pid, signal.SIGKILL)
+            killed = True
+        time.sleep(0.01)
+    driver.communicate(timeout=120)
+    assert killed and driver.returncode == 1
+    summary = runner.invoke(app, ["sweep", "--summary", str(out), "--json"])
+    (row,) = json.loads(summary.stdout)
+    assert row["seeds_failed"] == 1 and row["seeds_done"] == 1
