@@ -22,7 +22,8 @@ switches make one squat.
 
 ## Cost (per step, evaluated at the next state with the setpoint in force during the step)
 L = 0.001 [(50 (h - h_ref))^2 + (100 (x_c - 0.0405))^2 + (50 (a + b + hip - 0.3))^2 + sum_j (3 qdot_j)^2],
-h = root height, x_c = CoM x (shin, thigh, torso, arm). RL reward: -L, or -100 on a failure.
+h = root height, x_c = CoM x (shin, thigh, torso, arm). The learners turn it into their rewards
+(``docs/learners.md``): -L for CAL and DPG (-100 on a failure), -||q - q_ideal|| for MPML.
 
 ## Start states
 Sitting (h_ref 0.35) or standing (h_ref 0.28), zero rates. Test episodes take a pose by index
@@ -77,7 +78,6 @@ class TaskConfig(BaseModel):
     failure_rate: float = Field(
         params.FAILURE_RATE, gt=0.0, description="A failure when any |joint rate| exceeds this, rad/s."
     )
-    failure_reward: float = Field(-100.0, description="RL reward of a failing step (instead of -L), 1.")
     randomize_starts: bool = Field(
         False, description="Perturb learning-episode start angles by U(-1, 1) x randomization_amplitude."
     )
@@ -90,8 +90,6 @@ class StepOutcome:
 
     cost: float
     """L at the next state with the step's setpoint, 1."""
-    reward: float
-    """-L, or ``failure_reward`` when the step failed."""
     h_ref_next: float
     """Setpoint for the next step, m."""
     switched: bool
@@ -235,7 +233,6 @@ class SquatTask:
         self.h_ref = h_next
         return StepOutcome(
             cost=step_cost,
-            reward=config.failure_reward if failed else -step_cost,
             h_ref_next=h_next,
             switched=switched,
             failed=failed,

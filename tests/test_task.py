@@ -123,7 +123,6 @@ def test_episode_counts_switches_squats_and_violations() -> None:
     out = task.step(obs(params.STANDING))
     assert out.switched and out.h_ref_next == 0.28
     assert out.cost == pytest.approx(cost(params.STANDING, ZERO, 0.35))  # the step's own setpoint
-    assert out.reward == -out.cost
     out = task.step(obs(params.STANDING))
     assert not out.switched
     bad = params.STANDING + np.array([0.2, 0.0, 0.0, 0.0])  # CoM beyond the toe tip
@@ -141,7 +140,7 @@ def test_failure_is_absorbing() -> None:
     task = SquatTask()
     task.start(1)
     out = task.step(obs(np.array([0.5, -0.5, 1.1, 0.0])))
-    assert out.failed and out.fell and out.done and out.reward == -100.0 and not out.switched
+    assert out.failed and out.fell and out.done and not out.switched
     with pytest.raises(RuntimeError):
         task.step(obs(params.STANDING))
 

@@ -28,7 +28,7 @@ def _horn(servo: Servo) -> float:
 
 
 def test_present_values_mirror_the_plant_state_through_direction_and_offset() -> None:
-    physics, servos = _physics()
+    _, servos = _physics()
     knee = SITTING[1]
     assert _horn(servos[1]) == pytest.approx(knee + 0.1, abs=ct.RAD_PER_PULSE)
     assert _horn(servos[2]) == pytest.approx(-knee - 0.2, abs=ct.RAD_PER_PULSE)

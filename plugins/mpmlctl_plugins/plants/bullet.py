@@ -85,6 +85,8 @@ class BulletPlant:
         pb.setJointMotorControlArray(
             self._body, self._joints, pb.VELOCITY_CONTROL, forces=[0.0] * 4, physicsClientId=cid
         )
+        if config.gui:  # frame the 0.4 m robot instead of the default 5 m view of the origin
+            pb.resetDebugVisualizerCamera(0.8, 0.0, -10.0, [0.04, 0.0, 0.2], physicsClientId=cid)
         self._time = 0.0
         self._closed = False
         self._v_prev: list[float] | None = None

@@ -13,7 +13,7 @@ import numpy as np
 from pydantic import BaseModel
 
 from mpmlctl.contracts import FloatArray, Observation, State
-from mpmlctl.errors import ConfigError
+from mpmlctl.errors import ActionError, ConfigError
 from mpmlctl_plugins.controllers.nmpc.config import NmpcConfig, Weights
 from mpmlctl_plugins.controllers.nmpc.rti import Rti
 
@@ -93,11 +93,21 @@ class NmpcController:
 
     @staticmethod
     def _state(obs: Observation) -> FloatArray:
-        return np.concatenate([np.asarray(obs.q, dtype=float), np.asarray(obs.qdot, dtype=float)])
+        q = np.asarray(obs.q, dtype=float)
+        qdot = np.asarray(obs.qdot, dtype=float)
+        if q.shape != (4,) or qdot.shape != (4,):
+            raise ActionError(
+                f"nmpc: the observation needs q and qdot of shape (4,), got {q.shape} and {qdot.shape}"
+            )
+        return np.concatenate([q, qdot])
 
     def snapshot(self) -> State:
-        return {**self.rti.snapshot(), "started": np.array([float(self._started)]),
-                "fallbacks": np.array([float(self._fallbacks)])}
+        """The warm start: node states X, controls U, last control, QP multipliers, counters."""
+        return {
+            **self.rti.snapshot(),
+            "started": np.array([float(self._started)]),
+            "fallbacks": np.array([float(self._fallbacks)]),
+        }
 
     def restore(self, state: State) -> None:
         self.rti.restore(state)

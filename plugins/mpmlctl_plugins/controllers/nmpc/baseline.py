@@ -1,7 +1,8 @@
 """The NMPC's problem through CasADi's plain ``sqpmethod``: the reference the benchmark compares with.
 
-Same multiple-shooting discretisation (the interval integrator of ``ocp``), objective and bounds, but
-hard state bounds, a limited-memory Hessian, CasADi's VM (no code generation) and its own QP (qrqp).
+Same multiple-shooting discretisation (the interval integrator of ``ocp``, here differentiated by
+CasADi's AD), objective and bounds, but hard state bounds, the exact Hessian (sqpmethod has no
+Gauss-Newton option), CasADi's VM (no code generation) and a sparse QP (qpOASES by default).
 """
 
 from __future__ import annotations
@@ -38,10 +39,22 @@ class PlainSqp:
         return np.asarray(self.guess[8 * (n + 1) : 8 * (n + 1) + 4], dtype=float)
 
 
-def plain_sqp(cfg: NmpcConfig, x0: FloatArray) -> PlainSqp:
-    """Build the reference solver, initialised with every node at ``x0`` and zero controls."""
+QP_OPTIONS: dict[str, dict[str, Any]] = {
+    "qrqp": {"print_iter": False, "print_header": False},
+    "qpoases": {"printLevel": "none"},
+    "osqp": {"osqp": {"verbose": False}},
+}
+
+
+def plain_sqp(
+    cfg: NmpcConfig, x0: FloatArray, qpsol: str = "qpoases", hessian: str = "exact"
+) -> PlainSqp:
+    """Build the reference solver, initialised with every node at ``x0`` and zero controls.
+
+    ``qpsol`` is one of ``QP_OPTIONS``; ``hessian`` is sqpmethod's ``hessian_approximation``.
+    """
     n, T = cfg.intervals, cfg.interval_s
-    interval = ocp.interval_function(leo_rhs(), cfg)
+    interval = ocp.interval_function(leo_rhs(), cfg, sensitivities=False)
     residual = ocp.residuals(cfg)
     X = ca.MX.sym("X", 8, n + 1)
     U = ca.MX.sym("U", 4, n)
@@ -49,7 +62,7 @@ def plain_sqp(cfg: NmpcConfig, x0: FloatArray) -> PlainSqp:
     objective: Any = 0
     constraints = [X[:, 0] - p[:8]]
     for k in range(n):
-        constraints.append(X[:, k + 1] - interval(X[:, k], U[:, k])[0])
+        constraints.append(X[:, k + 1] - interval(X[:, k], U[:, k]))
         r = residual(X[:, k + 1], p[8])[0]
         objective += (T if k < n - 1 else T / 2) * ca.dot(r, r)
         constraints.append(kin.com_x(X[:4, k + 1]))
@@ -58,9 +71,9 @@ def plain_sqp(cfg: NmpcConfig, x0: FloatArray) -> PlainSqp:
     options: dict[str, Any] = {
         **quiet,
         "max_iter": 1,
-        "hessian_approximation": "limited-memory",
-        "qpsol": "qrqp",
-        "qpsol_options": {"print_iter": False, "print_header": False, "error_on_fail": False},
+        "hessian_approximation": hessian,
+        "qpsol": qpsol,
+        "qpsol_options": {**QP_OPTIONS[qpsol], "error_on_fail": False},
         "error_on_fail": False,
     }
     solver = ca.nlpsol("plain_sqp", "sqpmethod", nlp, options)

@@ -20,6 +20,7 @@ import numpy as np
 
 from mpmlctl.leo import kinematics as kin
 from mpmlctl.leo import params
+from mpmlctl.leo.integrate import rk4_control_step
 from mpmlctl_plugins.controllers.nmpc.config import NmpcConfig
 
 NX, NU, NQ = 8, 4, 4
@@ -100,7 +101,7 @@ def _gauss_solve(n: int, k: int) -> ca.Function:
     return ca.Function(f"gauss_solve_{n}_{k}", [M, B], [ca.vertcat(*[ca.horzcat(*row) for row in x])])
 
 
-def _radau_interval(rhs: ca.Function, cfg: NmpcConfig) -> ca.Function:
+def _radau_interval(rhs: ca.Function, cfg: NmpcConfig, sensitivities: bool = True) -> ca.Function:
     """One shooting interval by Radau IIA steps, with sensitivities by the implicit function theorem.
 
     The position stages are eliminated (Kq_i = qdot + h sum_j a_ij Kv_j), so each step solves only for
@@ -147,6 +148,9 @@ def _radau_interval(rhs: ca.Function, cfg: NmpcConfig) -> ca.Function:
             step = solve1(M0, g)
             kv = [kv[0] - step[:NQ], kv[1] - step[NQ:]]
         st = stages(q, v, kv)
+        if not sensitivities:
+            q, v = st[1]
+            continue
         jac = [acc(ca.vertcat(*s), u)[1] for s in st]
         jq = [j[:, :NQ] for j in jac]
         jv = [j[:, NQ:NX] for j in jac]
@@ -160,10 +164,12 @@ def _radau_interval(rhs: ca.Function, cfg: NmpcConfig) -> ca.Function:
             Sq + h * Sv + h * h * (A2[1, 0] * dk[0] + A2[1, 1] * dk[1]),
             Sv + h * (A[1, 0] * dk[0] + A[1, 1] * dk[1]),
         )
+    if not sensitivities:
+        return ca.Function("interval_end", [x, u], [ca.vertcat(q, v)], ["x", "u"], ["x_next"])
     return ca.Function("interval", [x, u], [ca.vertcat(q, v), S], ["x", "u"], ["x_next", "sens"])
 
 
-def _rk4_interval(rhs: ca.Function, cfg: NmpcConfig) -> ca.Function:
+def _rk4_interval(rhs: ca.Function, cfg: NmpcConfig, sensitivities: bool = True) -> ca.Function:
     """One shooting interval by classical RK4, forward sensitivities propagated stage by stage."""
     xs = ca.SX.sym("x", NX)
     us = ca.SX.sym("u", NU)
@@ -175,6 +181,8 @@ def _rk4_interval(rhs: ca.Function, cfg: NmpcConfig) -> ca.Function:
     S = ca.horzcat(ca.MX.eye(NX), ca.MX.zeros(NX, NU))
     E = ca.horzcat(ca.MX.zeros(NU, NX), ca.MX.eye(NU))
     xk = x
+    if not sensitivities:
+        return rk4_control_step(rhs, cfg.interval_s, cfg.integrator_steps, name="interval_end")
     for _ in range(cfg.integrator_steps):
         k1, J1 = jac(xk, u)
         d1 = J1 @ ca.vertcat(S, E)
@@ -189,9 +197,14 @@ def _rk4_interval(rhs: ca.Function, cfg: NmpcConfig) -> ca.Function:
     return ca.Function("interval", [x, u], [xk, S], ["x", "u"], ["x_next", "sens"])
 
 
-def interval_function(rhs: ca.Function, cfg: NmpcConfig) -> ca.Function:
-    """``interval(x, u) -> (x_next, d x_next / d(x, u))`` for the configured integrator."""
-    return _radau_interval(rhs, cfg) if cfg.integrator == "radau" else _rk4_interval(rhs, cfg)
+def interval_function(rhs: ca.Function, cfg: NmpcConfig, sensitivities: bool = True) -> ca.Function:
+    """``interval(x, u) -> (x_next, d x_next / d(x, u))`` for the configured integrator.
+
+    Without ``sensitivities``: ``interval_end(x, u) -> x_next`` only (for solvers that differentiate it).
+    """
+    if cfg.integrator == "radau":
+        return _radau_interval(rhs, cfg, sensitivities)
+    return _rk4_interval(rhs, cfg, sensitivities)
 
 
 def linearization(rhs: ca.Function, cfg: NmpcConfig) -> ca.Function:

@@ -78,8 +78,8 @@ class ServoBus:
         self.baudrate = baudrate
         self.retries = retries
         self.stats: dict[str, int] = dict.fromkeys(COUNTERS, 0)
-        self.last_transaction = 0.0
-        """time.monotonic() of the last instruction packet sent (feeds the servos' Bus Watchdog)."""
+        self._last_send = 0.0
+        self._max_gap = 0.0
         self._port = _Port(port, latency_timer_ms)
         self._ph = sdk.PacketHandler(2.0)
         self._open = False
@@ -116,9 +116,23 @@ class ServoBus:
         with contextlib.suppress(Exception):
             self._port.openPort()
 
-    def _call(self, fn: Callable[..., Any], *args: Any) -> Any:
+    def take_silence(self) -> float:
+        """The longest time between two instruction packets (or since the last one) since the previous call, s.
+
+        The servos' Bus Watchdog measures exactly this; a value near it means a watchdog error may have
+        made their goals read-only (and a Sync Write gets no reply to say so).
+        """
+        silence = max(self._max_gap, time.monotonic() - self._last_send)
+        self._max_gap = 0.0
+        return silence
+
+    def _call(self, fn: Callable[..., Any], *args: Any, sends: bool = True) -> Any:
         """Run one SDK call; a serial exception becomes a failed result (COMM_TX_FAIL)."""
-        self.last_transaction = time.monotonic()
+        if sends:  # an instruction packet goes out: this is what feeds the servos' Bus Watchdog
+            now = time.monotonic()
+            if self._last_send:
+                self._max_gap = max(self._max_gap, now - self._last_send)
+            self._last_send = now
         try:
             return fn(self._port, *args)
         except (OSError, termios.error, serial.SerialException, TypeError, IndexError) as exc:
@@ -254,7 +268,7 @@ class ServoBus:
             return 0, int(result)
         errors = 0
         for servo_id in ids:
-            out = self._call(self._ph.readRx, servo_id, length)
+            out = self._call(self._ph.readRx, servo_id, length, sends=False)
             if out is None:
                 return errors, sdk.COMM_TX_FAIL
             chunk, rx_result, error = out

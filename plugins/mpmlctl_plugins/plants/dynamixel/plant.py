@@ -276,18 +276,20 @@ class DynamixelPlant:
         if self.config.dry_run:
             log.info("dry run: would send Goal PWM %s (joint voltages %s V)", command, np.round(u, 3).tolist())
             return
-        if time.monotonic() - self._bus.last_transaction > 0.5 * self.config.watchdog_s:
-            self._rearm_watchdog()  # half the time: the servo's clock and ours do not start together
         try:
+            if self._bus.take_silence() > 0.5 * self.config.watchdog_s:
+                self._rearm_watchdog()  # at half the time: the servos' clocks and ours differ a little
             self._bus.sync_write(ct.GOAL_PWM, command)
         except BusError as exc:
             raise self._fail(f"could not send the command ({exc})") from exc
 
     def _rearm_watchdog(self) -> None:
-        """The bus was silent longer than the Bus Watchdog: clear its error (which makes goals read-only)."""
-        for servo_id in self._ids:
-            self._bus.write_field(servo_id, ct.BUS_WATCHDOG, 0)
-            self._bus.write_field(servo_id, ct.BUS_WATCHDOG, self.config.bus_watchdog)
+        """The bus was silent for a while: clear a Bus Watchdog error (it makes goals read-only), re-arm.
+
+        Two broadcast Sync Writes: nothing to wait for, so a lost reply cannot delay the command.
+        """
+        self._bus.sync_write(ct.BUS_WATCHDOG, dict.fromkeys(self._ids, 0))
+        self._bus.sync_write(ct.BUS_WATCHDOG, dict.fromkeys(self._ids, self.config.bus_watchdog))
 
     def _voltages(self, u: FloatArray, q: FloatArray, qdot: FloatArray) -> FloatArray:
         v = np.clip(u, -self.config.voltage_limit, self.config.voltage_limit)
@@ -299,8 +301,9 @@ class DynamixelPlant:
     def _torque_enable(self) -> None:
         if self.config.dry_run or self._torque_on:
             return
-        self._rearm_watchdog()
         for servo_id in self._ids:
+            self._bus.write_field(servo_id, ct.BUS_WATCHDOG, 0)
+            self._bus.write_field(servo_id, ct.BUS_WATCHDOG, self.config.bus_watchdog)
             self._bus.write_field(servo_id, ct.GOAL_PWM, 0)
             self._bus.write_field(servo_id, ct.TORQUE_ENABLE, 1)
         self._torque_on = True

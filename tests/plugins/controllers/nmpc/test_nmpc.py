@@ -183,3 +183,12 @@ def test_rate_of_control_change_bound(make_controller: Callable[..., NmpcControl
         u = ctrl.act(observation(STANDING), params.H_LOW)
         assert np.all(np.abs(u - previous) <= 10.0 * ctrl.config.control_period + 1e-6)
         previous = u
+
+
+def test_wrong_observation_shape_is_a_clear_error(controller: NmpcController) -> None:
+    from mpmlctl.contracts import Observation
+    from mpmlctl.errors import ActionError
+
+    bad = Observation(q=np.zeros(3), qdot=np.zeros(4), temperature=25.0, time=0.0)
+    with pytest.raises(ActionError, match="shape"):
+        controller.act(bad, params.H_LOW)

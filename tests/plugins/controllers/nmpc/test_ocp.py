@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import casadi as ca
 import numpy as np
 import pytest
 from mpmlctl_plugins.controllers.nmpc import NmpcConfig, ocp
@@ -13,19 +12,23 @@ from mpmlctl.leo.integrate import rk4_control_step
 
 
 def _cases() -> list[tuple[np.ndarray, np.ndarray]]:
+    """States between the start poses with moderate rates, voltages over the whole +-10 V range."""
     rng = np.random.default_rng(4)
     cases = []
-    for _ in range(8):
+    for _ in range(12):
         q = params.SITTING + rng.uniform(0, 1) * (params.STANDING - params.SITTING)
-        cases.append((np.r_[q, rng.normal(0, 0.5, 4)], rng.uniform(-4, 4, 4)))
+        cases.append((np.r_[q, rng.normal(0, 0.5, 4)], rng.uniform(-10, 10, 4)))
     return cases
 
 
 @pytest.mark.parametrize(
-    ("integrator", "steps", "tolerance"), [("radau", 2, 3e-3), ("radau", 1, 3e-2), ("rk4", 10, 2e-3)]
+    ("integrator", "steps", "newton", "tolerance"),
+    [("radau", 3, 4, 3e-3), ("radau", 2, 5, 1e-2), ("rk4", 10, 1, 5e-3)],
 )
-def test_interval_matches_fine_rk4(integrator: str, steps: int, tolerance: float) -> None:
-    cfg = NmpcConfig(integrator=integrator, integrator_steps=steps, newton_iterations=5 if steps == 1 else 3)  # type: ignore[arg-type, unused-ignore]
+def test_interval_matches_fine_rk4(integrator: str, steps: int, newton: int, tolerance: float) -> None:
+    cfg = NmpcConfig.model_validate(
+        {"integrator": integrator, "integrator_steps": steps, "newton_iterations": newton}
+    )
     rhs = leo_rhs()
     interval = ocp.interval_function(rhs, cfg)
     reference = rk4_control_step(rhs, cfg.interval_s, 400)
@@ -67,4 +70,3 @@ def test_residuals_follow_the_task_cost() -> None:
     x = np.r_[params.STANDING, 0.1, -0.2, 0.3, 0.05]
     r = np.asarray(res(x, params.H_LOW)[0]).ravel()
     assert COST_SCALE * float(r @ r) == pytest.approx(cost(x[:4], x[4:], params.H_LOW), rel=1e-9)
-    _ = ca  # casadi is imported for the interval functions above

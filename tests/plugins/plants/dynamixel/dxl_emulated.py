@@ -1,4 +1,4 @@
-"""Test support: the emulator in a child process (its own GIL, like ``mpmlctl emulate``), driven over a pipe by the tests.
+"""Test support: the emulator in a child process (its own GIL, like ``mpmlctl emulate``), driven over a pipe.
 
 The plant under test talks to it through the real pty; the pipe only lets a test look into the
 emulated control tables and trigger port faults.
@@ -13,10 +13,11 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from mpmlctl_plugins.plants.dynamixel import DynamixelConfig
 
+from mpmlctl.contracts import Observation
 from mpmlctl.emulator import Emulator, FaultConfig, ServoSpec, pybullet_plant
 from mpmlctl.emulator import control_table as ct
-from mpmlctl_plugins.plants.dynamixel import DynamixelConfig
 
 STANDING = np.array([0.458644, -1.19249, 1.03384, -0.191774])
 
@@ -126,6 +127,18 @@ def fast_config(port: str, **overrides: Any) -> DynamixelConfig:
     return DynamixelConfig(port=port, **settings)
 
 
-def hold(q: np.ndarray, qdot: np.ndarray, target: np.ndarray = STANDING) -> np.ndarray:
-    """A stiff joint PD: a stand-in for the NMPC that keeps Leo near the standing pose."""
-    return np.clip(40.0 * (target - q) - 0.5 * qdot, -10.0, 10.0)
+class Hold:
+    """A joint PID standing in for the NMPC: holds Leo at ``target``. Soft (20 V/rad, about 11 rad/s with the
+    back-EMF damping) so that it stays stable through the test machine's stalls of up to 0.1 s."""
+
+    KP, KI, KD = 20.0, 20.0, 0.3
+
+    def __init__(self, target: np.ndarray = STANDING, dt: float = 0.03) -> None:
+        self.target = np.asarray(target, dtype=np.float64)
+        self.dt = dt
+        self.integral = np.zeros(4)
+
+    def __call__(self, obs: Observation) -> np.ndarray:
+        error = self.target - obs.q
+        self.integral = np.clip(self.integral + error * self.dt, -0.25, 0.25)
+        return np.clip(self.KP * error + self.KI * self.integral - self.KD * obs.qdot, -10.0, 10.0)

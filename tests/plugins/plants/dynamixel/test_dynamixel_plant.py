@@ -6,13 +6,13 @@ import time
 
 import numpy as np
 import pytest
-from dxl_emulated import STANDING, Launcher, fast_config, hold
+from dxl_emulated import STANDING, Hold, Launcher, fast_config
+from mpmlctl_plugins.plants.dynamixel import DynamixelConfig, DynamixelPlant, check, scan
 
 from mpmlctl.contracts import Plant
 from mpmlctl.emulator import ServoSpec
 from mpmlctl.emulator import control_table as ct
 from mpmlctl.errors import ActionError, HardwareError
-from mpmlctl_plugins.plants.dynamixel import DynamixelConfig, DynamixelPlant, check, scan
 
 
 def test_meets_the_plant_protocol_and_reports_its_nature(launch: Launcher) -> None:
@@ -108,14 +108,14 @@ def test_an_episode_of_300_steps_runs_in_real_time(launch: Launcher) -> None:
     emu = launch()
     with DynamixelPlant(fast_config(emu.port)) as plant:
         obs = plant.reset(STANDING)
+        hold = Hold()
         assert obs.time == 0.0
         assert obs.q == pytest.approx(STANDING, abs=0.05)
         assert any(emu.torque().values())
         start = time.monotonic()
         times = []
         for _ in range(300):
-            obs = plant.step(hold(obs.q, obs.qdot))
-            print("DBG", np.round(obs.q - STANDING, 3), np.round(obs.qdot, 2))
+            obs = plant.step(hold(obs))
             times.append(obs.time)
         elapsed = time.monotonic() - start
         stats = dict(plant.stats)

@@ -9,10 +9,10 @@ import time
 
 import numpy as np
 import pytest
-from dxl_emulated import STANDING, Launcher, fast_config, hold
+from dxl_emulated import STANDING, Hold, Launcher, fast_config
+from mpmlctl_plugins.plants.dynamixel import DynamixelPlant
 
 from mpmlctl.errors import HardwareError
-from mpmlctl_plugins.plants.dynamixel import DynamixelPlant
 
 
 def test_sigint_mid_episode_switches_torque_off(launch: Launcher) -> None:
@@ -20,11 +20,12 @@ def test_sigint_mid_episode_switches_torque_off(launch: Launcher) -> None:
     plant = DynamixelPlant(fast_config(emu.port))
     with pytest.raises(KeyboardInterrupt), plant:
         obs = plant.reset(STANDING)
+        hold = Hold()
         assert all(emu.torque().values())
         timer = threading.Timer(0.3, os.kill, (os.getpid(), signal.SIGINT))
         timer.start()
         for _ in range(100):
-            obs = plant.step(hold(obs.q, obs.qdot))
+            obs = plant.step(hold(obs))
         pytest.fail("SIGINT did not interrupt the episode")
     assert not any(emu.torque().values())
     assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # handler restored
@@ -34,13 +35,14 @@ def test_silence_on_the_bus_stops_within_the_loss_timeout(launch: Launcher) -> N
     emu = launch()
     with DynamixelPlant(fast_config(emu.port, comm_loss_timeout=0.1)) as plant:
         obs = plant.reset(STANDING)
+        hold = Hold()
         for _ in range(5):
-            obs = plant.step(hold(obs.q, obs.qdot))
+            obs = plant.step(hold(obs))
         emu.ask("mute")  # the servos still obey, but no status packet comes back
         muted = time.monotonic()
         with pytest.raises(HardwareError, match=r"communication lost for .* torque switched off"):
             for _ in range(20):
-                obs = plant.step(hold(obs.q, obs.qdot))
+                obs = plant.step(hold(obs))
         took = time.monotonic() - muted
         assert took < 0.1 + 0.03 + 0.1  # loss timeout + one period + one attempt and the torque-off writes
         assert not any(emu.torque().values())  # the broadcast torque off reached the servos
@@ -52,11 +54,12 @@ def test_a_vanished_port_is_a_hardware_error(launch: Launcher) -> None:
     emu = launch()
     with DynamixelPlant(fast_config(emu.port)) as plant:
         obs = plant.reset(STANDING)
+        hold = Hold()
         emu.ask("vanish")
         start = time.monotonic()
         with pytest.raises(HardwareError, match="communication lost"):
             for _ in range(20):
-                obs = plant.step(hold(obs.q, obs.qdot))
+                obs = plant.step(hold(obs))
         assert time.monotonic() - start < 0.5
         assert plant.stats["port_errors"] > 0
 
@@ -65,10 +68,10 @@ def test_a_fall_switches_torque_off(launch: Launcher) -> None:
     emu = launch()
     with DynamixelPlant(fast_config(emu.port)) as plant:
         obs = plant.reset(STANDING)
-        lean = STANDING + np.array([0.0, 0.0, 1.2, 0.0])  # the hip pitches the torso forward beyond 1 rad
-        with pytest.raises(HardwareError, match=r"fall: torso pitch \+1\.0.* torque switched off"):
+        lean_hold = Hold(STANDING + np.array([0.0, 0.0, 1.2, 0.0]))  # the hip pitches the torso forward
+        with pytest.raises(HardwareError, match=r"fall: torso pitch \+1\.\d+ rad beyond .* torque switched off"):
             for _ in range(200):
-                obs = plant.step(hold(obs.q, obs.qdot, lean))
+                obs = plant.step(lean_hold(obs))
         assert not any(emu.torque().values())
 
 
@@ -79,9 +82,10 @@ def test_a_joint_outside_its_bounds_stops(launch: Launcher) -> None:
     q_max = (1.55, narrow[1], 2.63, 0.46)
     with DynamixelPlant(fast_config(emu.port, q_min=q_min, q_max=q_max)) as plant:
         obs = plant.reset(STANDING)
+        hold = Hold(STANDING + np.array([0.0, 0.3, 0.0, 0.0]))
         with pytest.raises(HardwareError, match=r"knee angle .* outside its bounds"):
             for _ in range(100):
-                obs = plant.step(hold(obs.q, obs.qdot, STANDING + np.array([0.0, 0.3, 0.0, 0.0])))
+                obs = plant.step(hold(obs))
         assert not any(emu.torque().values())
 
 
@@ -97,9 +101,10 @@ def test_corrupt_and_dropped_replies_are_survived_counted_and_never_stale(launch
     emu = launch(faults={"corrupt_probability": 0.01, "drop_probability": 0.05, "seed": 3})
     with DynamixelPlant(fast_config(emu.port)) as plant:
         obs = plant.reset(STANDING)
+        hold = Hold()
         times = [obs.time]
         for _ in range(120):
-            obs = plant.step(hold(obs.q, obs.qdot))
+            obs = plant.step(hold(obs))
             times.append(obs.time)
         stats = dict(plant.stats)
     dropped, corrupted = emu.ask("faults")
