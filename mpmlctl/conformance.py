@@ -16,7 +16,7 @@ from mpmlctl.errors import ActionError
 from mpmlctl.leo import params
 from mpmlctl.registry import Group, protocol_problems
 
-N = 4
+N = params.N_JOINTS
 
 
 def _require(condition: bool, who: str, what: str) -> None:

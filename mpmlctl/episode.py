@@ -18,8 +18,7 @@ from mpmlctl.errors import ActionError
 from mpmlctl.leo import params
 from mpmlctl.task import SquatTask, StepOutcome
 
-JOINTS = ("ankle", "knee", "hip", "arm")
-N_JOINTS = len(JOINTS)
+JOINTS, N_JOINTS = params.JOINTS, params.N_JOINTS
 Predictor = Callable[[FloatArray, FloatArray], FloatArray]
 """One control step of the idealized model: (x (8,), u (4,)) -> x_next (8,)."""
 

@@ -92,8 +92,12 @@ assert not any(m.startswith(('mpmlctl.', 'casadi', 'pybullet', 'pydantic')) for 
     assert result.returncode == 0, result.stderr
 
 
-def rewrite(policy: Path, target: Path, change: Callable[[dict[str, np.ndarray], dict[str, object]], None],
-            fix_checksum: bool = True) -> Path:
+def rewrite(
+    policy: Path,
+    target: Path,
+    change: Callable[[dict[str, np.ndarray], dict[str, object]], None],
+    fix_checksum: bool = True,
+) -> Path:
     with np.load(policy, allow_pickle=False) as npz:
         entries = {k: np.array(npz[k]) for k in npz.files}
     meta = json.loads(entries.pop("meta").tobytes())
@@ -102,8 +106,12 @@ def rewrite(policy: Path, target: Path, change: Callable[[dict[str, np.ndarray],
     if fix_checksum:
         meta["sha256"] = _digest(arrays, entries["profile"].tobytes())
     buffer = io.BytesIO()
-    np.savez(buffer, meta=np.frombuffer(json.dumps(meta).encode(), np.uint8), profile=entries["profile"],
-             **{POLICY_PREFIX + k: v for k, v in arrays.items()})
+    np.savez(
+        buffer,
+        meta=np.frombuffer(json.dumps(meta).encode(), np.uint8),
+        profile=entries["profile"],
+        **{POLICY_PREFIX + k: v for k, v in arrays.items()},
+    )
     target.write_bytes(buffer.getvalue())
     return target
 
@@ -142,11 +150,12 @@ def test_other_observation_layout(trained: tuple[Path, Path], tmp_path: Path, ru
     def wider(arrays: dict[str, np.ndarray], meta: dict[str, object]) -> None:
         arrays["tile_widths"] = arrays["tile_widths"] * 2
 
-    refused(runner, rewrite(trained[1], tmp_path / "layout.policy", wider), "another observation layout",
-            "tile_widths")
+    refused(runner, rewrite(trained[1], tmp_path / "layout.policy", wider), "another observation layout", "tile_widths")
 
 
-def test_run_without_a_test_episode(tmp_path: Path, runner: CliRunner, write_profile: Callable[[str, str], Path]) -> None:
+def test_run_without_a_test_episode(
+    tmp_path: Path, runner: CliRunner, write_profile: Callable[[str, str], Path]
+) -> None:
     profile = write_profile("slow", FAST.replace("test_every_episodes = 2", "test_every_episodes = 1000"))
     result = runner.invoke(app, ["train", "-p", str(profile), "--steps", "2000", "--out", str(tmp_path / "r")])
     assert result.exit_code == 0

@@ -4,9 +4,10 @@
 - ``nmpc.build_s.cold`` / ``.warm``: a fresh process building the controller with an empty / a filled
   compile cache (imports included, interpreter start-up excluded).
 - ``nmpc.speedup_vs_plain_sqp``: the same problem (same integrator, objective, bounds) through CasADi's
-  ``nlpsol("sqpmethod")``, one iteration per call, uncompiled, warm-started; median time per call
-  divided by the NMPC's median step time. ``nmpc.plain_sqp_rk4_ms`` is the same with RK4 (10 steps per
-  interval), the formulation DESIGN.md's 11 ms refers to.
+  ``nlpsol("sqpmethod")`` with its default exact Hessian, one iteration per call (``max_iter`` 1),
+  uncompiled, warm-started; median time per call divided by the NMPC's median step time. Context:
+  ``nmpc.plain_sqp_lbfgs_ms`` (limited-memory Hessian, no second derivatives) and
+  ``nmpc.plain_sqp_rk4_ms`` (exact Hessian, RK4 with 10 steps per interval).
 """
 
 from __future__ import annotations
@@ -68,12 +69,17 @@ def _closed_loop(ctx: BenchContext) -> tuple[list[float], list[tuple[np.ndarray,
     return samples, visited
 
 
-def _plain_sqp_seconds(visited: list[tuple[np.ndarray, float]], calls: int, **config: Any) -> list[float]:
+def _plain_sqp_seconds(
+    visited: list[tuple[np.ndarray, float]],
+    calls: int,
+    hessian: str = "exact",
+    config: dict[str, Any] | None = None,
+) -> list[float]:
     """One sqpmethod iteration per call on the same multiple-shooting NLP, uncompiled."""
     nmpc: Any = load_plugin("controllers", "nmpc")
     # The reference NLP is built by the plugin itself (module found through its entry point).
     baseline = importlib.import_module(f"{nmpc.__module__}.baseline")
-    solver = baseline.plain_sqp(nmpc.Config(**config), visited[0][0])
+    solver = baseline.plain_sqp(nmpc.Config(**(config or {})), visited[0][0], hessian=hessian)
     samples = []
     for x, h_ref in visited[:calls]:
         start = time.perf_counter()
@@ -88,15 +94,17 @@ def bench_nmpc(ctx: BenchContext) -> list[Figure]:
         cold = _build_seconds(cache)
         warm = [_build_seconds(cache) for _ in range(1 if ctx.quick else 3)]
     steps, visited = _closed_loop(ctx)
-    calls = 10 if ctx.quick else 40
+    calls = 5 if ctx.quick else 15
     plain = _plain_sqp_seconds(visited, calls)
-    plain_rk4 = _plain_sqp_seconds(visited, calls, integrator="rk4", integrator_steps=10)
+    plain_lbfgs = _plain_sqp_seconds(visited, calls, hessian="limited-memory")
+    plain_rk4 = _plain_sqp_seconds(visited, calls, config={"integrator": "rk4", "integrator_steps": 10})
     speedup = float(np.median(plain) / np.median(steps))
     return [
         *Figure.ms("nmpc.step_ms", steps),
         Figure("nmpc.build_s.cold", cold, "s", (cold,)),
         Figure.seconds("nmpc.build_s.warm", warm),
         *Figure.ms("nmpc.plain_sqp_ms", plain),
+        *Figure.ms("nmpc.plain_sqp_lbfgs_ms", plain_lbfgs),
         *Figure.ms("nmpc.plain_sqp_rk4_ms", plain_rk4),
         Figure("nmpc.speedup_vs_plain_sqp", speedup, "x", (speedup,)),
     ]

@@ -27,6 +27,7 @@ from mpmlctl.errors import ConfigError
 from mpmlctl.leo import params
 
 N_JOINTS = 4
+MAX_CATCH_UP = 5
 SITTING = (1.0586571916803691, -2.1266836153365212, 1.2680264236561250, -0.26)
 """Leo's sitting start pose (FACTS section 3): where an unpowered robot rests."""
 
@@ -100,7 +101,11 @@ class Physics:
             )
 
     def run(self, stop: threading.Event) -> None:
-        """Tick every plant period until ``stop`` is set; a late tick re-anchors the schedule."""
+        """Tick every plant period until ``stop`` is set.
+
+        After a stall the missed ticks are caught up (emulated time keeps pace with the wall clock),
+        up to ``MAX_CATCH_UP`` periods; a longer stall restarts the schedule.
+        """
         period = self.plant.dt
         deadline = time.monotonic() + period
         while not stop.is_set():
@@ -109,5 +114,5 @@ class Physics:
                 stop.wait(delay)
             self.tick()
             deadline += period
-            if deadline < time.monotonic():
+            if time.monotonic() - deadline > MAX_CATCH_UP * period:
                 deadline = time.monotonic() + period

@@ -80,6 +80,10 @@ NMPC_VOLTAGE_LIMIT = 10.0
 """The NMPC bounds its own controls at +-10 V (FACTS section 4)."""
 
 # --- Bounds (FACTS sections 3, 4) ---
+JOINTS = ("ankle", "knee", "hip", "arm")
+"""Joint names in the order of every array."""
+N_JOINTS = len(JOINTS)
+
 Q_LOWER = np.array([-1.57, -2.53, -0.61, -3.00])
 """Joint lower bounds (ankle, knee, hip, arm), rad."""
 Q_UPPER = np.array([1.45, -0.02, 2.53, 0.36])

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import threading
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -11,7 +12,7 @@ import dynamixel_sdk as sdk
 import pytest
 import serial
 
-from mpmlctl.emulator import Emulator, FaultConfig, ServoSpec
+from mpmlctl.emulator import Emulator, FaultConfig, ServoSpec, serve
 from mpmlctl.emulator import control_table as ct
 from mpmlctl.emulator.protocol import ErrorCode, Instruction, PacketParser, build_packet
 
@@ -194,3 +195,26 @@ def test_a_vanished_port_breaks_the_client_and_removes_the_link(tmp_path: Path) 
             with pytest.raises(serial.SerialException):
                 client.write(build_packet(1, Instruction.PING))
                 client.read(14)
+
+
+def test_serve_runs_in_a_thread_until_stopped(tmp_path: Path) -> None:
+    link = tmp_path / "ttyLEO"
+    stop = threading.Event()
+    ports: list[str] = []
+    result: list[Emulator] = []
+    thread = threading.Thread(
+        target=lambda: result.append(serve([ServoSpec(4, 0)], link=link, stop_event=stop, on_ready=ports.append))
+    )
+    thread.start()
+    deadline = time.monotonic() + 5.0
+    while not ports and time.monotonic() < deadline:
+        time.sleep(0.01)
+    assert ports == [str(link)]
+    handler = sdk.PortHandler(ports[0])
+    assert handler.openPort()
+    assert PH.ping(handler, 4)[1] == sdk.COMM_SUCCESS
+    handler.closePort()
+    stop.set()
+    thread.join(timeout=5.0)
+    assert not thread.is_alive() and not link.exists()
+    assert result[0].packets == 1

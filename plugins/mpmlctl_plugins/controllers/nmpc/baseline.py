@@ -2,7 +2,8 @@
 
 Same multiple-shooting discretisation (the interval integrator of ``ocp``, here differentiated by
 CasADi's AD), objective and bounds, but hard state bounds, the exact Hessian (sqpmethod has no
-Gauss-Newton option), CasADi's VM (no code generation) and a sparse QP (qpOASES by default).
+Gauss-Newton option), CasADi's VM (no code generation) and a sparse QP (qrqp by default: it takes
+under 1 ms of a call here and prints no banner).
 """
 
 from __future__ import annotations
@@ -47,7 +48,7 @@ QP_OPTIONS: dict[str, dict[str, Any]] = {
 
 
 def plain_sqp(
-    cfg: NmpcConfig, x0: FloatArray, qpsol: str = "qpoases", hessian: str = "exact"
+    cfg: NmpcConfig, x0: FloatArray, qpsol: str = "qrqp", hessian: str = "exact"
 ) -> PlainSqp:
     """Build the reference solver, initialised with every node at ``x0`` and zero controls.
 

@@ -74,6 +74,12 @@ class NmpcConfig(BaseModel):
     qp_warm_start: bool = Field(
         True, description="Start DAQP from the previous step's multipliers (active set), flag."
     )
+    row_margin: float = Field(
+        0.5,
+        ge=0.0,
+        description="A softened bound row enters the QP when within this of its bound at du = 0 (others "
+        "are checked after the solve and added if violated), slack units (rad, rad/s, 0.01 m).",
+    )
     qp_max_iter: int = Field(200, ge=1, description="QP solver iteration limit, 1.")
     max_step_ms: float | None = Field(
         None,

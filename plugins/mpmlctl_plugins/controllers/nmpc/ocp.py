@@ -106,9 +106,14 @@ def _radau_interval(rhs: ca.Function, cfg: NmpcConfig, sensitivities: bool = Tru
 
     The position stages are eliminated (Kq_i = qdot + h sum_j a_ij Kv_j), so each step solves only for
     the two stage accelerations (8 unknowns) by ``newton_iterations`` simplified Newton steps with the
-    Jacobian at the step start. The sensitivity uses the Jacobians at the final stage points.
+    Jacobian at the step start. The sensitivity uses the Jacobians at the final stage points; the last
+    stage is the next step's start, so its Jacobian is reused there.
     """
     acc = _acceleration_jacobian(rhs)
+    xs = ca.SX.sym("x", NX)
+    us = ca.SX.sym("u", NU)
+    # Value only: a call computes every output, so the Newton iterations must not call ``acc``.
+    acc_value = ca.Function("acc_value", [xs, us], [rhs(xs, us)[NQ:]])
     solve1 = _gauss_solve(2 * NQ, 1)
     solve12 = _gauss_solve(2 * NQ, NX + NU)
     h = cfg.interval_s / cfg.integrator_steps
@@ -139,19 +144,21 @@ def _radau_interval(rhs: ca.Function, cfg: NmpcConfig, sensitivities: bool = Tru
             )
         return ca.vertcat(*rows)
 
+    a0, J0 = acc(ca.vertcat(q, v), u)
     for _ in range(cfg.integrator_steps):
-        a0, J0 = acc(ca.vertcat(q, v), u)
         M0 = newton_matrix([J0[:, :NQ]] * 2, [J0[:, NQ:NX]] * 2)
         kv = [a0, a0]
         for _ in range(cfg.newton_iterations):
-            g = ca.vertcat(*[kv[i] - acc(ca.vertcat(*st), u)[0] for i, st in enumerate(stages(q, v, kv))])
+            g = ca.vertcat(*[kv[i] - acc_value(ca.vertcat(*st), u) for i, st in enumerate(stages(q, v, kv))])
             step = solve1(M0, g)
             kv = [kv[0] - step[:NQ], kv[1] - step[NQ:]]
         st = stages(q, v, kv)
         if not sensitivities:
             q, v = st[1]
+            a0, J0 = acc(ca.vertcat(q, v), u)
             continue
-        jac = [acc(ca.vertcat(*s), u)[1] for s in st]
+        evaluated = [acc(ca.vertcat(*s), u) for s in st]
+        jac = [e[1] for e in evaluated]
         jq = [j[:, :NQ] for j in jac]
         jv = [j[:, NQ:NX] for j in jac]
         ju = [j[:, NX:] for j in jac]
@@ -160,6 +167,7 @@ def _radau_interval(rhs: ca.Function, cfg: NmpcConfig, sensitivities: bool = Tru
         dkv = solve12(newton_matrix(jq, jv), rhs_sens)
         dk = [dkv[:NQ, :], dkv[NQ:, :]]
         q, v = st[1]  # stiffly accurate: the last stage is the step's end point
+        a0, J0 = evaluated[1]  # ... so its Jacobian is the next step's Newton Jacobian
         S = ca.vertcat(
             Sq + h * Sv + h * h * (A2[1, 0] * dk[0] + A2[1, 1] * dk[1]),
             Sv + h * (A[1, 0] * dk[0] + A[1, 1] * dk[1]),

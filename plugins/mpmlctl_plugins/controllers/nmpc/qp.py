@@ -17,6 +17,7 @@ from dataclasses import dataclass
 
 import daqp  # type: ignore[import-not-found, unused-ignore]
 import numpy as np
+import numpy.typing as npt
 
 from mpmlctl.contracts import FloatArray
 from mpmlctl_plugins.controllers.nmpc import ocp
@@ -153,45 +154,74 @@ INF = 1e30
 
 
 class QpSolver:
-    """DAQP (dual active set, dense) on the condensed QP, warm-started from the last active set.
+    """DAQP (dual active set, dense) on the condensed QP, warm-started from the last multipliers.
 
     Called through its own numpy interface: CasADi's conic interface costs about 0.6 ms per call just
     to convert the 50 x 180 matrices from numpy (measured, docs/nmpc.md).
+
+    Working rows: DAQP's per-call setup grows with the number of rows, and most of the 180 softened
+    bound rows are far from active. A row enters the QP only if its constraint is within
+    ``cfg.row_margin`` of its bound at du = 0; the solution is then checked against every row and the
+    violated ones are added before solving again. The result is the solution of the full QP (a dropped
+    row is inactive there, so the reduced problem's KKT point is the full one's).
     """
+
+    MAX_ROUNDS = 4
 
     def __init__(self, cfg: NmpcConfig, n_z: int, n_rows: int) -> None:
         self.cfg = cfg
         self.n_z = n_z
-        self.upper = np.zeros(n_z + n_rows)
-        self.lower = np.zeros(n_z + n_rows)
-        self.sense = np.zeros(n_z + n_rows, dtype=np.int32)
+        self.n_rows = n_rows
+        self.udot_rows = n_rows - 2 * cfg.intervals * NC
         self.dual: FloatArray | None = None
+        """Multipliers of the last solve: n_z simple bounds, then all n_rows rows (zero when dropped)."""
+        self.rows_used = 0
 
     def reset(self) -> None:
         """Forget the warm start (the next solve starts from an empty active set)."""
         self.dual = None
 
+    def _select(self, qp: Qp) -> npt.NDArray[np.bool_]:
+        margin = self.cfg.row_margin
+        soft = 2 * self.cfg.intervals * NC
+        near = (qp.lba[:soft] > -margin) | (qp.uba[:soft] < margin)
+        keep = np.concatenate([near, np.ones(self.udot_rows, dtype=bool)])
+        if self.dual is not None:
+            keep |= self.dual[self.n_z :] != 0.0  # rows active at the last solve stay in
+        return keep
+
     def solve(self, qp: Qp) -> QpResult:
         n = self.n_z
-        np.clip(qp.ubz, -INF, INF, out=self.upper[:n])
-        np.clip(qp.uba, -INF, INF, out=self.upper[n:])
-        np.clip(qp.lbz, -INF, INF, out=self.lower[:n])
-        np.clip(qp.lba, -INF, INF, out=self.lower[n:])
-        dual = self.dual if self.cfg.qp_warm_start else None
-        z, _, exitflag, info = daqp.solve(
-            qp.H,
-            qp.g,
-            qp.A,
-            self.upper,
-            self.lower,
-            self.sense,
-            iter_limit=self.cfg.qp_max_iter,
-            dual_start=dual,
-        )
-        z = np.asarray(z, dtype=float)
-        success = exitflag in (1, 2) and bool(np.all(np.isfinite(z)))  # 2: soft optimal
-        if success:
-            self.dual = np.asarray(info["lam"], dtype=float).copy()
-        else:
-            self.dual = None
-        return QpResult(z, success, int(info["iterations"]))
+        keep = self._select(qp)
+        upper_z = np.clip(qp.ubz, -INF, INF)
+        lower_z = np.clip(qp.lbz, -INF, INF)
+        iterations = 0
+        for _ in range(self.MAX_ROUNDS):
+            rows = np.flatnonzero(keep)
+            upper = np.concatenate([upper_z, np.clip(qp.uba[rows], -INF, INF)])
+            lower = np.concatenate([lower_z, np.clip(qp.lba[rows], -INF, INF)])
+            sense = np.zeros(n + rows.size, dtype=np.int32)
+            dual = None
+            if self.cfg.qp_warm_start and self.dual is not None:
+                dual = np.concatenate([self.dual[:n], self.dual[n + rows]])
+            z, _, exitflag, info = daqp.solve(
+                qp.H, qp.g, qp.A[rows], upper, lower, sense, iter_limit=self.cfg.qp_max_iter, dual_start=dual
+            )
+            iterations += int(info["iterations"])
+            z = np.asarray(z, dtype=float)
+            if exitflag != 1 or not np.all(np.isfinite(z)):
+                self.dual = None
+                return QpResult(z, False, iterations)
+            values = qp.A @ z
+            violated: npt.NDArray[np.bool_] = ((values < qp.lba - 1e-7) | (values > qp.uba + 1e-7)) & ~keep
+            if not violated.any():
+                lam = np.asarray(info["lam"], dtype=float)
+                full = np.zeros(n + self.n_rows)
+                full[:n] = lam[:n]
+                full[n + rows] = lam[n:]
+                self.dual = full
+                self.rows_used = int(rows.size)
+                return QpResult(z, True, iterations)
+            keep |= violated
+        self.dual = None
+        return QpResult(z, False, iterations)

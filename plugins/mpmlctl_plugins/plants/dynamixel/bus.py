@@ -135,9 +135,8 @@ class ServoBus:
             self._last_send = now
         try:
             return fn(self._port, *args)
-        except (OSError, termios.error, serial.SerialException, TypeError, IndexError) as exc:
-            # termios.error: the tty vanished under pyserial's flush; TypeError/IndexError: the SDK
-            # indexes into a reply cut short by a vanished port.
+        except (OSError, termios.error, serial.SerialException) as exc:
+            # termios.error: pyserial's flush on a tty whose other side vanished
             self.stats["port_errors"] += 1
             log.warning("servo port %s: %s", self.port_name, exc)
             self._reopen()

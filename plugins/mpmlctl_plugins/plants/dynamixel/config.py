@@ -106,6 +106,9 @@ class DynamixelConfig(_Frozen):
     bus_watchdog: int = Field(
         5, ge=1, le=127, description="Bus Watchdog (98) set on every servo, units of 20 ms (5 = 100 ms)."
     )
+    return_delay_time: int = Field(
+        0, ge=0, le=254, description="Return Delay Time (9) written to the servos, units of 2 us (factory: 250)."
+    )
     retries: int = Field(3, ge=0, le=20, description="Extra attempts for a lost or corrupt reply.")
     dry_run: bool = Field(False, description="Read sensors and log the commands that would be sent; torque stays off.")
     shoulder: Literal["learned", "pd"] = Field(
@@ -147,9 +150,23 @@ class DynamixelConfig(_Frozen):
     def _consistent(self) -> DynamixelConfig:
         if self.baudrate not in BAUD_RATES:
             raise ValueError(f"baudrate {self.baudrate} is not a Dynamixel rate; use one of {BAUD_RATES}")
+        if self.bus_time > 0.5 * self.dt:
+            raise ValueError(
+                f"at {self.baudrate} bit/s one control step needs {1000 * self.bus_time:.1f} ms on the bus, more than "
+                f"half the {1000 * self.dt:.0f} ms period; set the servos and plant.baudrate to 1000000"
+            )
         if any(lo >= hi for lo, hi in zip(self.q_min, self.q_max, strict=True)):
             raise ValueError(f"q_min {self.q_min} must be below q_max {self.q_max} for every joint")
         return self
+
+    @property
+    def bus_time(self) -> float:
+        """Bus time of one control step, s: Sync Read of 21 bytes from 7 servos plus a Sync Write of Goal PWM."""
+        n = len(SERVO_NAMES)
+        read = 14 + n + n * (11 + ct.SENSOR_LENGTH)  # instruction, then one status packet per servo
+        write = 14 + n * (1 + ct.GOAL_PWM.size)
+        wire = 10.0 * (read + write) / self.baudrate  # 10 bits per byte (start, 8 data, stop)
+        return wire + n * 2e-6 * self.return_delay_time
 
     @property
     def watchdog_s(self) -> float:

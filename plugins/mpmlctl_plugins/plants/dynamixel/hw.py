@@ -23,6 +23,8 @@ class ServoInfo:
     input_voltage: float
     """V"""
     operating_mode: int
+    position: float
+    """Horn angle, rad (0 at the centre pulse 2048): what ``zero_offset`` is calibrated from."""
     torque_enabled: bool
     hardware_error: int
     """Hardware Error Status (70) bits."""
@@ -37,6 +39,7 @@ def _info(bus: ServoBus, servo_id: int, model: int, firmware: int) -> ServoInfo:
         temperature=float(bus.read_field(servo_id, ct.PRESENT_TEMPERATURE)),
         input_voltage=bus.read_field(servo_id, ct.PRESENT_INPUT_VOLTAGE) * ct.VOLT_PER_VOLTAGE_UNIT,
         operating_mode=bus.read_field(servo_id, ct.OPERATING_MODE),
+        position=ct.position_to_rad(bus.read_field(servo_id, ct.PRESENT_POSITION)),
         torque_enabled=bus.read_field(servo_id, ct.TORQUE_ENABLE) == 1,
         hardware_error=bus.read_field(servo_id, ct.HARDWARE_ERROR_STATUS),
     )

@@ -13,8 +13,9 @@ Each voltage is checked (ActionError if not finite, before anything is sent), cl
 Voltage (144), clipped to ``pwm_limit``; one Sync Write per step.
 
 ## Observation
-Left/right means of the angles and rates (q = direction x (horn angle - zero_offset)), the mean
-knee-servo temperature, and the time since the reset's end, all from one Sync Read of 126..146.
+Left/right means of the angles and rates (q = direction x (horn angle - zero_offset)) and the mean
+knee-servo temperature, from one Sync Read of 126..146; ``time`` is the number of periods since the
+reset times ``dt`` (the wall clock's view is in ``stats`` and ``read_time``).
 
 ## Timing (``realtime = True``)
 Periods are a fixed grid of ``dt`` anchored at the end of ``reset``. ``step(u)`` sends the command at
@@ -50,11 +51,14 @@ from mpmlctl.errors import HardwareError, RunError
 from mpmlctl_plugins.plants.dynamixel import control_table as ct
 from mpmlctl_plugins.plants.dynamixel.bus import BusError, ServoBus
 from mpmlctl_plugins.plants.dynamixel.config import SERVO_JOINT, SERVO_NAMES, DynamixelConfig
+from mpmlctl_plugins.plants.dynamixel.hw import check, scan
 from mpmlctl_plugins.plants.dynamixel.safety import Reading, SignalGuard, checked_action, limit_problem
 
 log = logging.getLogger(__name__)
 
 LEG_JOINTS = 3
+LOGGED_LATE_STEPS = 5
+"""Late steps logged one by one; after these only every 100th (all are counted in ``stats``)."""
 SETTLED_READS = 3
 """Consecutive reads inside the tolerances that count as 'settled' at the start pose."""
 
@@ -85,6 +89,10 @@ class DynamixelPlant:
     Config: ClassVar[type[DynamixelConfig]] = DynamixelConfig
     realtime = True
     teleports = False
+    scan = staticmethod(scan)
+    """``scan(port, baudrate=1000000) -> list[ServoInfo]``, for ``mpmlctl hw scan`` (torque stays off)."""
+    check = staticmethod(check)
+    """``check(config) -> list[str]`` of problems between a profile and the bus, for ``mpmlctl hw check``."""
 
     def __init__(self, config: DynamixelConfig) -> None:
         self.config = config
@@ -106,7 +114,9 @@ class DynamixelPlant:
         self._closed = False
         self._stopped: str | None = None
         self._guard = SignalGuard(self._emergency_stop)
-        self._episode_start = 0.0
+        self._period = 0
+        self.read_time = 0.0
+        """time.monotonic() of the sensor read behind the last observation, s."""
         self._deadline = 0.0
         self._last_read_end = 0.0
         self._reading: Reading | None = None
@@ -141,11 +151,17 @@ class DynamixelPlant:
             )
         self._torque_off()
         for servo_id in self._ids:
-            self._bus.write_field(servo_id, ct.OPERATING_MODE, ct.OperatingMode.PWM)
-            self._bus.write_field(servo_id, ct.PWM_LIMIT, self.config.pwm_limit)
+            # EEPROM fields (torque is off): written only when they differ, to spare the EEPROM
+            self._ensure(servo_id, ct.OPERATING_MODE, ct.OperatingMode.PWM)
+            self._ensure(servo_id, ct.PWM_LIMIT, self.config.pwm_limit)
+            self._ensure(servo_id, ct.RETURN_DELAY_TIME, self.config.return_delay_time)
             self._bus.write_field(servo_id, ct.BUS_WATCHDOG, 0)  # clears a watchdog error left from before
             self._bus.write_field(servo_id, ct.BUS_WATCHDOG, self.config.bus_watchdog)
         self._reading = self._read(give_up_at=time.monotonic() + self.config.comm_loss_timeout)
+
+    def _ensure(self, servo_id: int, field: ct.Field, value: int) -> None:
+        if self._bus.read_field(servo_id, field) != value:
+            self._bus.write_field(servo_id, field, value)
 
     # ---- context manager and exit paths
     def __enter__(self) -> DynamixelPlant:
@@ -252,7 +268,7 @@ class DynamixelPlant:
             q=q,
             qdot=qdot,
             temperature=float(reading.temperature[knees].mean()),
-            time=max(0.0, reading.time - self._episode_start),
+            time=self._period * self.dt,
         )
 
     def _sense(self) -> Reading:
@@ -264,6 +280,7 @@ class DynamixelPlant:
             silent = time.monotonic() - self._last_read_end
             raise self._fail(f"communication lost for {silent:.3f} s ({exc})") from exc
         self._reading = reading
+        self.read_time = reading.time
         return reading
 
     def _send(self, u: FloatArray) -> None:
@@ -330,7 +347,7 @@ class DynamixelPlant:
                 reading = self._drive_to(target)
         except BusError as exc:
             raise self._fail(f"servo bus failed during reset ({exc})") from exc
-        self._episode_start = reading.time
+        self._period = 0
         self._deadline = reading.time + self.dt
         return self._observe(reading)
 
@@ -387,14 +404,17 @@ class DynamixelPlant:
         reading = self._sense()
         late = late or reading.time > self._deadline + self.config.late_tolerance
         self._steps += 1
+        self._period += 1
         if late:
             self._late += 1
-            log.warning(
-                "late step %d: read ended %.1f ms after the period's end (%d late so far)",
-                self._steps,
-                1000.0 * (reading.time - self._deadline),
-                self._late,
-            )
+            if self._late <= LOGGED_LATE_STEPS or self._late % 100 == 0:
+                log.warning(
+                    "late step %d: read ended %.1f ms after the period's end (%d late so far%s)",
+                    self._steps,
+                    1000.0 * (reading.time - self._deadline),
+                    self._late,
+                    "; only every 100th is logged from now on" if self._late == LOGGED_LATE_STEPS else "",
+                )
             self._deadline = reading.time + self.dt
         else:
             self._deadline += self.dt

@@ -9,6 +9,7 @@ import pytest
 from dxl_emulated import STANDING, Hold, Launcher, fast_config
 from mpmlctl_plugins.plants.dynamixel import DynamixelConfig, DynamixelPlant, check, scan
 
+from mpmlctl.conformance import check_plant
 from mpmlctl.contracts import Plant
 from mpmlctl.emulator import ServoSpec
 from mpmlctl.emulator import control_table as ct
@@ -25,6 +26,12 @@ def test_meets_the_plant_protocol_and_reports_its_nature(launch: Launcher) -> No
         assert plant.stats["steps"] == 0
 
 
+def test_passes_the_plant_conformance_check(launch: Launcher) -> None:
+    emu = launch()
+    check_plant(DynamixelPlant, fast_config(emu.port))
+    assert not any(emu.torque().values())
+
+
 def test_setup_configures_pwm_mode_and_watchdog_with_torque_off(launch: Launcher) -> None:
     emu = launch()
     plant = DynamixelPlant(fast_config(emu.port, pwm_limit=800))
@@ -33,6 +40,7 @@ def test_setup_configures_pwm_mode_and_watchdog_with_torque_off(launch: Launcher
             assert emu.ask("get", servo_id, "operating_mode") == ct.OperatingMode.PWM
             assert emu.ask("get", servo_id, "bus_watchdog") == 5
             assert emu.ask("get", servo_id, "pwm_limit") == 800
+            assert emu.ask("get", servo_id, "return_delay_time") == 0  # factory 250 (500 us per reply)
         assert not any(emu.torque().values())
     finally:
         plant.close()
@@ -110,17 +118,20 @@ def test_an_episode_of_300_steps_runs_in_real_time(launch: Launcher) -> None:
         obs = plant.reset(STANDING)
         hold = Hold()
         assert obs.time == 0.0
+        start_read = plant.read_time
         assert obs.q == pytest.approx(STANDING, abs=0.05)
         assert any(emu.torque().values())
         start = time.monotonic()
         times = []
         for _ in range(300):
             obs = plant.step(hold(obs))
-            times.append(obs.time)
+            times.append(plant.read_time)
         elapsed = time.monotonic() - start
         stats = dict(plant.stats)
     assert not any(emu.torque().values())  # close() switched torque off
     assert stats["steps"] == 300
+    assert obs.time == pytest.approx(300 * 0.03)  # periods since the reset
+    assert times[0] - start_read == pytest.approx(0.03, abs=0.03 * stats["late_steps"] + 0.01)
     assert stats["late_steps"] <= 30, stats  # 10 %: the shared test machine stalls processes
     assert 300 * 0.03 - 0.05 <= elapsed <= 300 * 0.03 + 0.03 * stats["late_steps"] + 0.5
     periods = np.diff(times)
@@ -136,6 +147,8 @@ def test_scan_and_check(launch: Launcher) -> None:
     found = scan(emu.port)
     assert [s.id for s in found] == [1, 2, 3, 4, 5, 6]
     assert all(s.model == "XM430-W210" and s.firmware == 45 and s.input_voltage == 12.0 for s in found)
+    assert found[0].position == pytest.approx(STANDING[0], abs=0.01)  # left ankle, direction +1, offset 0
+    assert found[3].position == pytest.approx(-STANDING[0], abs=0.01)  # right ankle is mirrored
     assert not any(s.torque_enabled for s in found)
     problems = check(fast_config(emu.port, retries=1))
     assert len(problems) == 1 and problems[0].startswith("shoulder (ID 7): no answer")

@@ -15,20 +15,24 @@ from mpmlctl_plugins.plants.dynamixel import DynamixelPlant
 from mpmlctl.errors import HardwareError
 
 
-def test_sigint_mid_episode_switches_torque_off(launch: Launcher) -> None:
+@pytest.mark.parametrize(
+    ("signum", "raised"), [(signal.SIGINT, KeyboardInterrupt), (signal.SIGTERM, SystemExit)], ids=["SIGINT", "SIGTERM"]
+)
+def test_a_signal_mid_episode_switches_torque_off(launch: Launcher, signum: int, raised: type[BaseException]) -> None:
     emu = launch()
     plant = DynamixelPlant(fast_config(emu.port))
-    with pytest.raises(KeyboardInterrupt), plant:
+    previous = signal.getsignal(signum)
+    with pytest.raises(raised), plant:
         obs = plant.reset(STANDING)
         hold = Hold()
         assert all(emu.torque().values())
-        timer = threading.Timer(0.3, os.kill, (os.getpid(), signal.SIGINT))
+        timer = threading.Timer(0.3, os.kill, (os.getpid(), signum))
         timer.start()
         for _ in range(100):
             obs = plant.step(hold(obs))
-        pytest.fail("SIGINT did not interrupt the episode")
+        pytest.fail("the signal did not interrupt the episode")
     assert not any(emu.torque().values())
-    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # handler restored
+    assert signal.getsignal(signum) is previous  # handler restored
 
 
 def test_silence_on_the_bus_stops_within_the_loss_timeout(launch: Launcher) -> None:
@@ -102,10 +106,10 @@ def test_corrupt_and_dropped_replies_are_survived_counted_and_never_stale(launch
     with DynamixelPlant(fast_config(emu.port)) as plant:
         obs = plant.reset(STANDING)
         hold = Hold()
-        times = [obs.time]
+        times = [plant.read_time]
         for _ in range(120):
             obs = plant.step(hold(obs))
-            times.append(obs.time)
+            times.append(plant.read_time)
         stats = dict(plant.stats)
     dropped, corrupted = emu.ask("faults")
     assert dropped > 0 and corrupted > 0
@@ -114,3 +118,14 @@ def test_corrupt_and_dropped_replies_are_survived_counted_and_never_stale(launch
     assert stats["dropped_replies"] + stats["corrupt_packets"] <= dropped + corrupted
     assert stats["retries"] >= stats["dropped_replies"] + stats["corrupt_packets"] - 1
     assert np.all(np.diff(times) > 0.0)  # each observation is a fresh read
+
+
+def test_a_pause_longer_than_the_bus_watchdog_is_recovered_before_commanding(launch: Launcher) -> None:
+    emu = launch()
+    with DynamixelPlant(fast_config(emu.port, bus_watchdog=3)) as plant:
+        plant.reset(STANDING)
+        time.sleep(0.25)  # 60 ms watchdog: the servos stop and lock their goals
+        assert emu.ask("get", 1, "bus_watchdog") == -1
+        plant.step(np.array([1.0, 0.0, 0.0, 0.0]))
+        assert emu.ask("get", 1, "bus_watchdog") == 3  # cleared and re-armed before the command
+        assert emu.ask("get", 1, "goal_pwm") == round(1.0 / 12.0 * 885)
