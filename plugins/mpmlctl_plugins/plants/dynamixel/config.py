@@ -132,8 +132,8 @@ class DynamixelConfig(_Frozen):
         description="'drive': a joint PID drives to the start pose; 'prompt': an operator places the robot.",
     )
     reset_kp: float = Field(30.0, ge=0.0, description="Reset PID proportional gain, V/rad.")
-    reset_ki: float = Field(40.0, ge=0.0, description="Reset PID integral gain (holds against gravity), V/(rad s).")
-    reset_kd: float = Field(0.5, ge=0.0, description="Reset PID derivative gain, V s/rad.")
+    reset_ki: float = Field(10.0, ge=0.0, description="Reset PID integral gain (holds against gravity), V/(rad s).")
+    reset_kd: float = Field(1.0, ge=0.0, description="Reset PID derivative gain, V s/rad.")
     reset_voltage: float = Field(8.0, gt=0.0, description="Voltage limit while driving to the start pose, V.")
     reset_ramp_s: float = Field(
         2.0,

@@ -115,6 +115,7 @@ class DynamixelPlant:
         self._stopped: str | None = None
         self._guard = SignalGuard(self._emergency_stop)
         self._period = 0
+        self._resetting = False
         self.read_time = 0.0
         """time.monotonic() of the sensor read behind the last observation, s."""
         self._deadline = 0.0
@@ -216,9 +217,10 @@ class DynamixelPlant:
 
     def _fail(self, reason: str) -> HardwareError:
         """Torque off, remember why, and build the error to raise."""
-        self._stopped = reason
+        where = "while driving to the start pose" if self._resetting else f"at step {self._period} of the episode"
+        self._stopped = f"{reason} {where}"
         self._torque_off()
-        return HardwareError(f"{reason}; torque switched off")
+        return HardwareError(f"{reason} {where}; torque switched off")
 
     def _check_running(self) -> None:
         if self._closed:
@@ -344,9 +346,12 @@ class DynamixelPlant:
                 reading = self._sense()
             else:
                 self._torque_enable()
+                self._resetting = True
                 reading = self._drive_to(target)
         except BusError as exc:
-            raise self._fail(f"servo bus failed during reset ({exc})") from exc
+            raise self._fail(f"servo bus failed ({exc})") from exc
+        finally:
+            self._resetting = False
         self._period = 0
         self._deadline = reading.time + self.dt
         return self._observe(reading)
