@@ -81,7 +81,8 @@ def figure(points: list[GridPoint], path: Path) -> Path:
         ax.set_xscale("log")
         ax.set_ylabel(f"{label}\n(sum over learning)")
         ax.grid(alpha=0.3, which="both")
-    axes[0].legend()
+    if axes[0].lines:
+        axes[0].legend()
     axes[0].set_title("Safety during learning against exploration noise (mean, 95% CI over seeds)")
     axes[1].set_xlabel("exploration noise σ (fraction of 10.7745 V)")
     fig.tight_layout()
