@@ -8,6 +8,30 @@ from pathlib import Path
 import pytest
 from typer.testing import CliRunner
 
+FAST_LEARNER = """description = "fast learner profile for tests"
+[plant]
+plugin = "ideal"
+friction = "coulomb"
+[learner]
+plugin = "dpg"
+[task]
+episode_duration = 0.9
+[training]
+test_every_episodes = 2
+checkpoint_every_episodes = 2
+"""
+"""DPG on the compiled model with short episodes: a run of a few hundred steps takes about a second."""
+
+
+@pytest.fixture(scope="session")
+def fast_learner_toml() -> str:
+    return FAST_LEARNER
+
+
+@pytest.fixture
+def fast_profile(write_profile: Callable[[str, str], Path]) -> Path:
+    return write_profile("fast", FAST_LEARNER)
+
 
 @pytest.fixture
 def runner() -> CliRunner:

@@ -16,25 +16,12 @@ from typer.testing import CliRunner
 from mpmlctl.cli import app
 from mpmlctl.policy_file import POLICY_PREFIX, _digest
 
-FAST = """description = "fast learner profile for tests"
-[plant]
-plugin = "ideal"
-friction = "coulomb"
-[learner]
-plugin = "dpg"
-[task]
-episode_duration = 0.9
-[training]
-test_every_episodes = 2
-checkpoint_every_episodes = 2
-"""
-
 
 @pytest.fixture(scope="module")
-def trained(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
+def trained(tmp_path_factory: pytest.TempPathFactory, fast_learner_toml: str) -> tuple[Path, Path]:
     root = tmp_path_factory.mktemp("export")
     profile = root / "fast.toml"
-    profile.write_text(FAST)
+    profile.write_text(fast_learner_toml)
     runner = CliRunner()
     result = runner.invoke(app, ["train", "-p", str(profile), "--steps", "900", "--seed", "5", "--out", str(root)])
     assert result.exit_code == 0, result.output
@@ -154,9 +141,9 @@ def test_other_observation_layout(trained: tuple[Path, Path], tmp_path: Path, ru
 
 
 def test_run_without_a_test_episode(
-    tmp_path: Path, runner: CliRunner, write_profile: Callable[[str, str], Path]
+    tmp_path: Path, runner: CliRunner, write_profile: Callable[[str, str], Path], fast_learner_toml: str
 ) -> None:
-    profile = write_profile("slow", FAST.replace("test_every_episodes = 2", "test_every_episodes = 1000"))
+    profile = write_profile("slow", fast_learner_toml.replace("test_every_episodes = 2", "test_every_episodes = 1000"))
     result = runner.invoke(app, ["train", "-p", str(profile), "--steps", "2000", "--out", str(tmp_path / "r")])
     assert result.exit_code == 0
     (run,) = (tmp_path / "r" / "slow").iterdir()

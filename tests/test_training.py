@@ -8,7 +8,6 @@ import subprocess
 import sys
 import time
 import zipfile
-from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -18,18 +17,6 @@ from typer.testing import CliRunner
 from mpmlctl.cli import app
 from mpmlctl.runs import load_checkpoint
 
-FAST = """description = "fast learner profile for tests"
-[plant]
-plugin = "ideal"
-friction = "coulomb"
-[learner]
-plugin = "dpg"
-[task]
-episode_duration = 0.9
-[training]
-test_every_episodes = 2
-checkpoint_every_episodes = 2
-"""
 STEPS = 600
 
 
@@ -42,14 +29,20 @@ def train(runner: CliRunner, profile: Path, out: Path, *extra: str) -> Path:
     return run
 
 
+def start_and_wait_for_checkpoint(profile: Path, out: Path) -> subprocess.Popen[str]:
+    """``mpmlctl train`` in its own process, returned once its first checkpoint is on disk."""
+    cmd = [sys.executable, "-m", "mpmlctl", "train", "--profile", str(profile), "--steps", str(STEPS),
+           "--seed", "3", "--out", str(out)]  # fmt: skip
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and proc.poll() is None and not any(out.rglob("checkpoints/0*/meta.json")):
+        time.sleep(0.005)
+    return proc
+
+
 def final_state(run: Path) -> tuple[dict[str, np.ndarray], str]:
     ckpt = load_checkpoint(run / "final")
     return ckpt.arrays, (run / "metrics.csv").read_text()
-
-
-@pytest.fixture
-def fast_profile(write_profile: Callable[[str, str], Path]) -> Path:
-    return write_profile("fast", FAST)
 
 
 def test_run_folder_holds_profile_metrics_and_final_state(
@@ -78,26 +71,7 @@ def test_same_seed_same_run(runner: CliRunner, fast_profile: Path, tmp_path: Pat
 def test_sigkill_then_resume_matches_uninterrupted(runner: CliRunner, fast_profile: Path, tmp_path: Path) -> None:
     reference, reference_metrics = final_state(train(runner, fast_profile, tmp_path / "ref"))
     out = tmp_path / "killed"
-    cmd = [
-        sys.executable,
-        "-m",
-        "mpmlctl",
-        "train",
-        "--profile",
-        str(fast_profile),
-        "--steps",
-        str(STEPS),
-        "--seed",
-        "3",
-        "--out",
-        str(out),
-    ]
-    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    deadline = time.monotonic() + 120
-    while time.monotonic() < deadline and proc.poll() is None:
-        if out.exists() and any(out.rglob("checkpoints/0*/meta.json")):
-            break
-        time.sleep(0.005)
+    proc = start_and_wait_for_checkpoint(fast_profile, out)
     os.kill(proc.pid, signal.SIGKILL)
     proc.wait()
     (run,) = (out / fast_profile.stem).iterdir()
@@ -165,24 +139,7 @@ def test_sigkill_during_checkpoint_write_leaves_previous_valid(
 def test_ctrl_c_checkpoints_and_says_how_to_resume(runner: CliRunner, fast_profile: Path, tmp_path: Path) -> None:
     reference, reference_metrics = final_state(train(runner, fast_profile, tmp_path / "ref"))
     out = tmp_path / "interrupted"
-    cmd = [
-        sys.executable,
-        "-m",
-        "mpmlctl",
-        "train",
-        "--profile",
-        str(fast_profile),
-        "--steps",
-        str(STEPS),
-        "--seed",
-        "3",
-        "--out",
-        str(out),
-    ]
-    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
-    deadline = time.monotonic() + 120
-    while time.monotonic() < deadline and not any(out.rglob("checkpoints/0*/meta.json")):
-        time.sleep(0.005)
+    proc = start_and_wait_for_checkpoint(fast_profile, out)
     proc.send_signal(signal.SIGINT)
     _, stderr = proc.communicate(timeout=60)
     assert proc.returncode == 130, stderr

@@ -25,27 +25,18 @@ from typing import ClassVar
 
 import numpy as np
 import pybullet as pb
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, Field
 
 from mpmlctl.contracts import FloatArray, Observation, State
 from mpmlctl.errors import RunError
 from mpmlctl.leo import params, urdf
 from mpmlctl.leo.actuation import ScalarMotors, validate_action, validate_pose
-from mpmlctl.leo.friction import FrictionModel, NoFriction
+from mpmlctl_plugins.plants.ideal import IdealPlantConfig
 
 
-class BulletPlantConfig(BaseModel):
-    """The ``[plant]`` section for ``plugin = "pybullet"``."""
+class BulletPlantConfig(IdealPlantConfig):
+    """The ``[plant]`` section for ``plugin = "pybullet"``: the ideal plant's settings and a GUI switch."""
 
-    model_config = ConfigDict(frozen=True, extra="forbid")
-
-    friction: FrictionModel = Field(
-        default_factory=NoFriction,
-        description='Joint friction: "none" (idealized), "coulomb" (0.2 V, realistic), "thermal", or a table',
-    )
-    voltage_limit: float = Field(
-        params.VOLTAGE_LIMIT, gt=0.0, description="Applied voltages are clipped to +- this, V."
-    )
     gui: bool = Field(False, description="Open the PyBullet GUI (needs a display) instead of DIRECT mode.")
 
 
