@@ -18,7 +18,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from scipy import stats
 
 from mpmlctl.contracts import State
 from mpmlctl.episode import TRAJECTORY_COLUMNS, EpisodeResult
@@ -192,8 +191,14 @@ def cell(values: list[float], unreached: bool = False) -> Cell:
         return Cell(math.nan, math.nan, unreached)
     if arr.size == 1:
         return Cell(float(arr[0]), math.nan, unreached)
-    sem = float(arr.std(ddof=1) / math.sqrt(arr.size))
-    return Cell(float(arr.mean()), float(stats.t.ppf(0.975, arr.size - 1) * sem), unreached)
+    return Cell(float(arr.mean()), ci95_half_width(arr), unreached)
+
+
+def ci95_half_width(samples: np.ndarray) -> float:
+    """Half width of the 95% confidence interval of the mean (t-distribution), for two or more samples."""
+    from scipy import stats  # imported here: it costs a second at start-up
+
+    return float(stats.t.ppf(0.975, samples.size - 1) * samples.std(ddof=1) / math.sqrt(samples.size))
 
 
 @dataclass

@@ -10,7 +10,6 @@
 
 from __future__ import annotations
 
-import math
 from collections import defaultdict
 from pathlib import Path
 from typing import Any
@@ -20,10 +19,9 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
-from scipy import stats
 
 from mpmlctl.episode import TRAJECTORY_COLUMNS, EpisodeResult
-from mpmlctl.evaluation import Spec, resolve
+from mpmlctl.evaluation import Spec, ci95_half_width, resolve
 from mpmlctl.leo.friction import NoFriction
 from mpmlctl.profiles import PluginSection, Profile
 from mpmlctl.runs import RunFolder, read_csv
@@ -70,8 +68,7 @@ def _band(values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     mean = values.mean(axis=0)
     if values.shape[0] < 2:
         return mean, np.zeros_like(mean)
-    half = stats.t.ppf(0.975, values.shape[0] - 1) * values.std(axis=0, ddof=1) / math.sqrt(values.shape[0])
-    return mean, half
+    return mean, np.array([ci95_half_width(column) for column in values.T])
 
 
 def learning_curves(runs: list[Path], out: Path) -> Path:
