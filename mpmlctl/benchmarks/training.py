@@ -82,12 +82,16 @@ def bench_sweep(ctx: BenchContext) -> list[Figure]:
     with tempfile.TemporaryDirectory() as tmp:
         one = _mpmlctl("sweep", *grid, "--jobs", "1", "--out", f"{tmp}/one")
         two = _mpmlctl("sweep", *grid, "--jobs", "2", "--out", f"{tmp}/two")
-        figures = [Figure("sweep.speedup_2jobs", one / two, "x", (one, two))]
+        cells = 4
+        figures = [
+            Figure("sweep.speedup_2jobs", one / two, "x", (one / two,)),
+            Figure("sweep.local_2jobs_s_per_cell", two / cells, "s", (two / cells,)),
+        ]
         try:
             import ray  # noqa: F401
         except ImportError:
             return figures
         on_ray = _mpmlctl("sweep", *grid, "--jobs", "2", "--executor", "ray", "--out", f"{tmp}/ray")
-    cells = 4
-    figures.append(Figure("sweep.ray_overhead_s_per_cell", (on_ray - two) / cells, "s", (on_ray, two)))
+    overhead = (on_ray - two) / cells
+    figures.append(Figure("sweep.ray_overhead_s_per_cell", overhead, "s (2 workers, local cluster)", (overhead,)))
     return figures

@@ -123,16 +123,22 @@ def _train(trainer: Trainer, run: RunFolder, progress_file: Path | None) -> None
         )
         start_steps = trainer.steps
 
+        logged_tests = len(trainer.metrics)
+
         def show(p: TrainProgress) -> None:
+            nonlocal logged_tests
             elapsed = bar.tasks[0].elapsed or 1e-9
-            bar.update(
-                task,
-                completed=p.steps,
-                rate=(p.steps - start_steps) / elapsed,
-                episodes=p.episodes,
-                falls=p.falls,
-                test=_test_text(p.last_test),
-            )
+            rate = (p.steps - start_steps) / elapsed
+            test = _test_text(p.last_test)
+            bar.update(task, completed=p.steps, rate=rate, episodes=p.episodes, falls=p.falls, test=test)
+            if not console.is_terminal and len(trainer.metrics) > logged_tests:  # a log file sees each test pair
+                logged_tests = len(trainer.metrics)
+                console.print(
+                    f"step {p.steps}/{p.total}  {rate:.0f} steps/s  episodes {p.episodes}"
+                    f"  falls {p.falls}  test: {test}",
+                    markup=False,
+                    highlight=False,
+                )
             if progress_file is not None:
                 write_progress(progress_file, p.steps, p.total)
 
