@@ -90,7 +90,8 @@ def learning_curves(runs: list[Path], out: Path) -> Path:
             n = min(len(s[0]) for s in series)
             steps = series[0][0][:n]
             mean, half = _band(np.array([s[1][:n] for s in series]))
-            ax.plot(steps, mean, color=color, label=f"{name} ({len(members)} runs)")
+            runs_text = "1 run" if len(members) == 1 else f"{len(members)} runs"
+            ax.plot(steps, mean, color=color, label=f"{name} ({runs_text})")
             ax.fill_between(steps, mean - half, mean + half, color=color, alpha=0.25, linewidth=0)
             ref = {
                 "L_u": nominal[0].cost_to_switch,
@@ -128,25 +129,30 @@ def root_height(runs: list[Path], out: Path) -> Path:
     return _save(fig, out / "root_height.png")
 
 
-def knee_control(run: Path, out: Path) -> Path:
-    profile, state, _ = resolve(Spec("run", str(run)))
-    learned = np.array(_greedy(profile, state, 0).trajectory or [])
-    ideal = np.array(_greedy(nominal_profile(profile, idealized=True), None, 0).trajectory or [])
-    fig, ax = plt.subplots(figsize=(8, 3.5))
-    ax.plot(learned[:, COLUMN["time"]], learned[:, COLUMN["u_knee"]], label=f"{profile.name}: applied knee voltage")
-    ax.plot(learned[:, COLUMN["time"]], learned[:, COLUMN["u_rl_knee"]], label="learned compensation")
-    ax.plot(
-        ideal[:, COLUMN["time"]],
-        ideal[:, COLUMN["u_nmpc_knee"]],
-        "k--",
-        linewidth=1,
-        label="NMPC on the idealized model",
-    )
-    ax.set_xlabel("time (s)")
-    ax.set_ylabel("knee voltage (V)")
-    ax.set_title("Knee control after learning, greedy episode from the sitting start")
-    ax.legend(fontsize=8)
-    ax.grid(alpha=0.3)
+def knee_control(runs: list[Path], out: Path) -> Path:
+    """One panel per profile (its first run): applied knee voltage, its learned part, and idealized NMPC."""
+    firsts: dict[str, Path] = {}
+    for run in runs:
+        firsts.setdefault(str(RunFolder(run).info()["profile"]), run)
+    fig, axes = plt.subplots(len(firsts), 1, figsize=(8, 3.2 * len(firsts)), sharex=True, squeeze=False)
+    for ax, (name, run) in zip(axes[:, 0], sorted(firsts.items()), strict=True):
+        profile, state, _ = resolve(Spec("run", str(run)))
+        learned = np.array(_greedy(profile, state, 0).trajectory or [])
+        ideal = np.array(_greedy(nominal_profile(profile, idealized=True), None, 0).trajectory or [])
+        ax.plot(learned[:, COLUMN["time"]], learned[:, COLUMN["u_knee"]], label=f"{name}: applied knee voltage")
+        ax.plot(learned[:, COLUMN["time"]], learned[:, COLUMN["u_rl_knee"]], label="learned compensation")
+        ax.plot(
+            ideal[:, COLUMN["time"]],
+            ideal[:, COLUMN["u_nmpc_knee"]],
+            "k--",
+            linewidth=1,
+            label="NMPC on the idealized model",
+        )
+        ax.set_ylabel("knee voltage (V)")
+        ax.legend(fontsize=8, loc="upper right")
+        ax.grid(alpha=0.3)
+    axes[0, 0].set_title("Knee control after learning, greedy episode from the sitting start")
+    axes[-1, 0].set_xlabel("time (s)")
     return _save(fig, out / "knee_control.png")
 
 

@@ -27,7 +27,7 @@ def plot_command(
         paths = [
             plotting.learning_curves(found, out),
             plotting.root_height(found, out),
-            plotting.knee_control(found[0], out),
+            plotting.knee_control(found, out),
         ]
     for path in paths:
         console.print(f"wrote {path}")
