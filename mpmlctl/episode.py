@@ -61,8 +61,11 @@ class EpisodeResult:
 
     @property
     def rmse(self) -> float:
-        """Root mean square of ||q(t+1) - q_hat(t+1)|| over the episode's transitions, rad."""
-        return float(np.sqrt(self.mismatch_sq / self.steps)) if self.steps else 0.0
+        """Root mean square of q(t+1) - q_hat(t+1) over the episode's transitions and the four joint angles, rad.
+
+        The mean runs over joints too, as the paper's Table I has it: ||.||_2 / sqrt(4) per transition.
+        """
+        return float(np.sqrt(self.mismatch_sq / (self.steps * N_JOINTS))) if self.steps else 0.0
 
 
 @dataclass

@@ -2,8 +2,8 @@
 
 L^u / E^u: cost / mismatch summed from the sitting start until the first switch (to the upper
 setpoint); L^l / E^l: the same from the standing start. A setpoint never reached sums the whole
-episode, and the table marks it. RMSE: over the episode's transitions, the root mean square of
-||q(t+1) - q_hat(t+1)||, q_hat one idealized step under the NMPC action.
+episode, and the table marks it. RMSE: the root mean square of q(t+1) - q_hat(t+1) over the episode's
+transitions and the four joint angles, q_hat one idealized step under the NMPC action.
 """
 
 from __future__ import annotations
