@@ -75,7 +75,8 @@ def figure(points: list[GridPoint], path: Path) -> Path:
             cells = [getattr(p, attr) for p in mine]
             mean = np.array([c.mean for c in cells])
             half = np.nan_to_num(np.array([c.half_width for c in cells]))
-            ax.plot(sigma, mean, marker="o", color=f"C{i}", label=learner.upper())
+            style = ("-", "--", ":", "-.")[i % 4]  # identical curves stay visible on top of each other
+            ax.plot(sigma, mean, marker="osD^"[i % 4], linestyle=style, color=f"C{i}", label=learner.upper())
             ax.fill_between(sigma, np.maximum(mean - half, 0), mean + half, color=f"C{i}", alpha=0.2, linewidth=0)
     for ax, label in zip(axes, ("falls", "constraint violations"), strict=True):
         ax.set_xscale("log")
@@ -83,7 +84,7 @@ def figure(points: list[GridPoint], path: Path) -> Path:
         ax.grid(alpha=0.3, which="both")
     if axes[0].lines:
         axes[0].legend()
-    axes[0].set_title("Safety during learning against exploration noise (mean, 95% CI over seeds)")
+    axes[0].set_title("Safety during learning (mean and 95% CI over seeds)")
     axes[1].set_xlabel("exploration noise σ (fraction of 10.7745 V)")
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)

@@ -76,22 +76,36 @@ def bench_eval(ctx: BenchContext) -> list[Figure]:
 
 @benchmark("sweep")
 def bench_sweep(ctx: BenchContext) -> list[Figure]:
-    """Cell throughput of 2 local jobs against 1, and the Ray executor's overhead per cell."""
-    steps = "300" if ctx.quick else "1500"
-    grid = ["--profile", PROFILE, "--sigma", "0.005,0.02", "--seeds", "2", "--steps", steps, "--retries", "0"]
+    """Cell throughput of 2 local jobs against 1 (the cells alone, not the summary), and Ray's overhead."""
+    from mpmlctl.sweep import Sweep, run_local
+
+    base = load_profile(PROFILE)
+    steps, cells = (300, 4) if ctx.quick else (3000, 4)
+
+    def timed(jobs: int, executor: str, folder: str) -> float:
+        sweep = Sweep(Path(folder), base, {"learner.ou_sigma": ["0.005", "0.02"]}, seeds=cells // 2, steps=steps)
+        sweep.prepare()
+        start = time.perf_counter()
+        if executor == "ray":
+            from mpmlctl.sweep_ray import run_ray
+
+            run_ray(sweep, None, jobs, retries=0)
+        else:
+            run_local(sweep, jobs, retries=0)
+        return time.perf_counter() - start
+
     with tempfile.TemporaryDirectory() as tmp:
-        one = _mpmlctl("sweep", *grid, "--jobs", "1", "--out", f"{tmp}/one")
-        two = _mpmlctl("sweep", *grid, "--jobs", "2", "--out", f"{tmp}/two")
-        cells = 4
+        one = timed(1, "local", f"{tmp}/one")
+        two = timed(2, "local", f"{tmp}/two")
         figures = [
             Figure("sweep.speedup_2jobs", one / two, "x", (one / two,)),
-            Figure("sweep.local_2jobs_s_per_cell", two / cells, "s", (two / cells,)),
+            Figure("sweep.local_2jobs_s_per_cell", two / cells, f"s ({steps} steps)", (two / cells,)),
         ]
         try:
             import ray  # noqa: F401
         except ImportError:
             return figures
-        on_ray = _mpmlctl("sweep", *grid, "--jobs", "2", "--executor", "ray", "--out", f"{tmp}/ray")
+        on_ray = timed(2, "ray", f"{tmp}/ray")
     overhead = (on_ray - two) / cells
     figures.append(Figure("sweep.ray_overhead_s_per_cell", overhead, "s (2 workers, local cluster)", (overhead,)))
     return figures
