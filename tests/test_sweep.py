@@ -128,23 +128,13 @@ def _train_pids(marker: str) -> list[int]:
     return pids
 
 
+def sweep_process(base: Path, out: Path, *args: str) -> list[str]:
+    return [sys.executable, "-m", "mpmlctl", "sweep", "-p", str(base), *args, "--out", str(out)]
+
+
 def test_interrupted_sweep_resumes_and_killed_cell_is_retried(local_sweep: Path, tmp_path: Path, base: Path) -> None:
     out = tmp_path / "killed"
-    cmd = [
-        sys.executable,
-        "-m",
-        "mpmlctl",
-        "sweep",
-        "-p",
-        str(base),
-        *GRID,
-        "--jobs",
-        "2",
-        "--retries",
-        "1",
-        "--out",
-        str(out),
-    ]
+    cmd = sweep_process(base, out, *GRID, "--jobs", "2", "--retries", "1")
     driver = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
     killed = False
     deadline = time.monotonic() + 120
@@ -169,27 +159,9 @@ def test_interrupted_sweep_resumes_and_killed_cell_is_retried(local_sweep: Path,
 
 def test_killed_cell_without_retries_is_marked_failed(tmp_path: Path, base: Path, runner: CliRunner) -> None:
     out = tmp_path / "failing"
-    cmd = [
-        sys.executable,
-        "-m",
-        "mpmlctl",
-        "sweep",
-        "-p",
-        str(base),
-        "--learners",
-        "cal",
-        "--seeds",
-        "2",
-        "--steps",
-        "120",
-        "--jobs",
-        "1",
-        "--retries",
-        "0",
-        "--out",
-        str(out),
-        "--json",
-    ]
+    cmd = sweep_process(
+        base, out, "--learners", "cal", "--seeds", "2", "--steps", "120", "--jobs", "1", "--retries", "0", "--json"
+    )
     driver = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
     deadline = time.monotonic() + 120
     killed = False

@@ -52,10 +52,8 @@ class _Model(BaseModel):
     model_config = ConfigDict(frozen=True, extra="forbid")
 
 
-class NoFriction(_Model):
-    """No friction: the idealized model."""
-
-    kind: Literal["none"] = Field("none", description="Model selector.")
+class _Stateless(_Model):
+    """A friction model without state of its own: no motor temperatures."""
 
     @property
     def n_states(self) -> int:
@@ -77,25 +75,21 @@ class NoFriction(_Model):
         return 0.0 * qdot
 
 
-class CoulombFriction(_Model):
+class NoFriction(_Stateless):
+    """No friction: the idealized model."""
+
+    kind: Literal["none"] = Field("none", description="Model selector.")
+
+
+class CoulombFriction(_Stateless):
     """Smoothed Coulomb friction on the voltage: u <- u - Kc tanh(k qdot) (FACTS section 2)."""
 
     kind: Literal["coulomb"] = Field("coulomb", description="Model selector.")
     voltage: float = Field(0.2, ge=0.0, description="Friction magnitude Kc, V (0.2 V ~ 0.0585 Nm at the joint).")
     sharpness: float = Field(2000.0, gt=0.0, description="Slope k of tanh(k qdot), s/rad.")
 
-    @property
-    def n_states(self) -> int:
-        return 0
-
-    def initial_state(self) -> list[float]:
-        return []
-
     def loss(self, qdot: Expr, u: Expr, temperature: Expr, ops: Ops) -> Expr:
         return self.voltage * ops.tanh(self.sharpness * qdot)
-
-    def temperature_rate(self, qdot: Expr, u_eff: Expr, temperature: Expr) -> Expr:
-        return 0.0 * qdot
 
 
 class ThermalFriction(_Model):
