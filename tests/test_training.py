@@ -151,3 +151,10 @@ def test_ctrl_c_checkpoints_and_says_how_to_resume(runner: CliRunner, fast_profi
     resumed, resumed_metrics = final_state(run)
     assert resumed_metrics == reference_metrics
     assert all(np.array_equal(resumed[k], reference[k]) for k in reference)
+
+
+def test_dry_run_is_refused_for_a_simulated_plant(runner: CliRunner, fast_profile: Path, tmp_path: Path) -> None:
+    out = tmp_path / "runs"
+    result = runner.invoke(app, ["train", "--profile", str(fast_profile), "--dry-run", "--out", str(out)])
+    assert result.exit_code == 2 and "--dry-run is for hardware plants" in result.stderr
+    assert not out.exists()

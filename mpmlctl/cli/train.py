@@ -63,10 +63,15 @@ def train_command(
     overrides: list[str] = SET_OPTION,
     out: Path = typer.Option(Path("runs"), "--out", help="Folder under which run folders are made."),
     resume: Path | None = typer.Option(None, "--resume", help="Continue this run folder from its last checkpoint."),
+    dry_run: bool = typer.Option(
+        False, "--dry-run", help="Hardware: read sensors and log the commands that would be sent; torque stays off."
+    ),
     run_dir: Path | None = typer.Option(None, "--run-dir", hidden=True, help="Exact run folder (used by sweep)."),
     progress_file: Path | None = typer.Option(None, "--progress-file", hidden=True, help="Write steps here (sweep)."),
 ) -> None:
     """Train PROFILE's learner on its plant, with greedy test episodes and checkpoints."""
+    if resume is not None and dry_run:
+        raise ConfigError("--dry-run starts a new run; it cannot be combined with --resume")
     if resume is not None:
         run, resolved, info = _resume_target(resume, profile, overrides)
         seed = int(info["seed"])  # type: ignore[call-overload]
@@ -75,6 +80,13 @@ def train_command(
         if profile is None:
             raise ConfigError("train needs --profile NAME (see 'mpmlctl profiles') or --resume RUN")
         resolved = load_profile(profile, overrides)
+        if dry_run:
+            if "dry_run" not in type(resolved.plant.config).model_fields:
+                raise ConfigError(
+                    f"--dry-run is for hardware plants (plugin dynamixel); profile '{resolved.name}' uses"
+                    f" '{resolved.plant.plugin}', which never moves a motor anyway"
+                )
+            resolved = load_profile(profile, [*overrides, "plant.dry_run=true"])
         if resolved.learner is None:
             raise ConfigError(
                 f"profile '{resolved.name}' has no [learner] section; nothing to train (try 'mpmlctl eval')"

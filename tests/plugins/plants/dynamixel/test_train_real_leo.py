@@ -36,3 +36,13 @@ def test_train_real_leo_against_the_emulator(launch: Launcher, tmp_path: Path) -
         tests = list(csv.DictReader(handle))
     assert [r["pose"] for r in tests] == ["sitting", "standing"]
     assert not any(emu.torque().values()), "torque must be off after training"
+
+
+def test_dry_run_never_enables_torque(launch: Launcher, tmp_path: Path) -> None:
+    emu = launch()
+    sets = [arg for kv in [f"plant.port={emu.port}", *STALL_TOLERANT] for arg in ("--set", kv)]
+    result = CliRunner().invoke(app, ["train", "--profile", "real-leo", "--dry-run", "--steps", "60", "--out",
+                                      str(tmp_path), *sets])  # fmt: skip
+    assert result.exit_code == 0, result.output
+    assert not any(emu.torque().values())
+    assert all(emu.ask("get", servo_id, "goal_pwm") == 0 for servo_id in range(1, 8))
