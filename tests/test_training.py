@@ -158,3 +158,30 @@ def test_dry_run_is_refused_for_a_simulated_plant(runner: CliRunner, fast_profil
     result = runner.invoke(app, ["train", "--profile", str(fast_profile), "--dry-run", "--out", str(out)])
     assert result.exit_code == 2 and "--dry-run is for hardware plants" in result.stderr
     assert not out.exists()
+
+
+def test_a_stop_mid_run_keeps_the_run_and_says_how_to_resume(
+    runner: CliRunner, fast_profile: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import json
+
+    from mpmlctl.errors import HardwareError
+    from mpmlctl.training import Trainer
+
+    real = Trainer.learning_episode
+
+    def stop_after_the_first_checkpoint(self: Trainer) -> object:
+        if self.episodes == 4:
+            raise HardwareError("fall: torso pitch 1.2 rad beyond 1.0 rad; torque switched off")
+        return real(self)
+
+    monkeypatch.setattr(Trainer, "learning_episode", stop_after_the_first_checkpoint)
+    result = runner.invoke(
+        app, ["train", "--profile", str(fast_profile), "--steps", str(STEPS), "--out", str(tmp_path)]
+    )
+    assert result.exit_code == 1
+    (run,) = (tmp_path / fast_profile.stem).iterdir()
+    assert f"the run is kept, resume with: mpmlctl train --resume {run}" in result.stderr
+    assert json.loads((run / "run.json").read_text())["status"] == "stopped"
+    monkeypatch.setattr(Trainer, "learning_episode", real)
+    assert runner.invoke(app, ["train", "--resume", str(run)]).exit_code == 0

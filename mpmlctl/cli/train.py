@@ -10,7 +10,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TaskProgressC
 from rich.table import Table
 
 from mpmlctl.cli.app import SET_OPTION, app, command, console
-from mpmlctl.errors import ConfigError
+from mpmlctl.errors import ConfigError, MpmlError
 from mpmlctl.profiles import Profile, load_profile, profile_from_dict, read_toml
 from mpmlctl.runs import RunFolder, check_writable, command_line, default_run_path, package_versions, write_progress
 from mpmlctl.training import Progress as TrainProgress
@@ -114,9 +114,12 @@ def train_command(
             trainer.restore(latest)
             console.print(f"resuming {run.path} at step {trainer.steps}")
         _train(trainer, run, progress_file)
-    except BaseException:
+    except BaseException as exc:
         if created and not run.checkpoint_folders():
-            shutil.rmtree(run.path, ignore_errors=True)
+            shutil.rmtree(run.path, ignore_errors=True)  # nothing worth resuming: leave no half-made folder
+        elif isinstance(exc, MpmlError):
+            run.update_info(status="stopped", error=str(exc))
+            raise type(exc)(f"{exc}; the run is kept, resume with: mpmlctl train --resume {run.path}") from exc
         raise
     finally:
         loop.plant.close()
