@@ -175,3 +175,12 @@ def test_killed_cell_without_retries_is_marked_failed(tmp_path: Path, base: Path
     summary = runner.invoke(app, ["sweep", "--summary", str(out), "--json"])
     (row,) = json.loads(summary.stdout)
     assert row["seeds_failed"] == 1 and row["seeds_done"] == 1
+
+
+def test_bad_sweep_arguments_are_refused(tmp_path: Path, base: Path, runner: CliRunner) -> None:
+    summary = runner.invoke(app, ["sweep", "--summary", str(tmp_path)])
+    assert summary.exit_code == 2 and "not a sweep folder" in summary.stderr
+    executor = runner.invoke(app, ["sweep", "-p", str(base), "--executor", "slurm", "--out", str(tmp_path / "x")])
+    assert executor.exit_code == 2 and "expected local or ray" in executor.stderr
+    grid = runner.invoke(app, ["sweep", "-p", str(base), "--grid", "gamma", "--out", str(tmp_path / "y")])
+    assert grid.exit_code == 2 and "expected section.key=v1,v2" in grid.stderr
