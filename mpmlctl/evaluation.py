@@ -166,12 +166,19 @@ def save_trajectories(folder: Path, label: str, results: list[EpisodeResult]) ->
 
 
 def evaluate_all(specs: list[Spec], episodes: int, save_dir: str | None, jobs: int) -> list[Evaluated]:
-    """Evaluate independent sources, in parallel processes when ``jobs`` > 1."""
-    if jobs <= 1 or len(specs) <= 1:
+    """Evaluate independent sources, in parallel processes when ``jobs`` > 1 (never with a real robot)."""
+    if jobs <= 1 or len(specs) <= 1 or any(_on_hardware(s) for s in specs):
         return [evaluate(s, episodes, save_dir) for s in specs]
     context = multiprocessing.get_context("spawn")
     with ProcessPoolExecutor(max_workers=min(jobs, len(specs)), mp_context=context) as pool:
         return list(pool.map(evaluate, specs, [episodes] * len(specs), [save_dir] * len(specs)))
+
+
+def _on_hardware(spec: Spec) -> bool:
+    """A real-time plant has one robot and one port: its episodes must not run in parallel."""
+    from mpmlctl.registry import load_plugin
+
+    return bool(getattr(load_plugin("plants", resolve(spec)[0].plant.plugin), "realtime", False))
 
 
 @dataclass

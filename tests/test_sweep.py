@@ -184,3 +184,8 @@ def test_bad_sweep_arguments_are_refused(tmp_path: Path, base: Path, runner: Cli
     assert executor.exit_code == 2 and "expected local or ray" in executor.stderr
     grid = runner.invoke(app, ["sweep", "-p", str(base), "--grid", "gamma", "--out", str(tmp_path / "y")])
     assert grid.exit_code == 2 and "expected section.key=v1,v2" in grid.stderr
+
+
+def test_a_real_robot_sweep_runs_one_cell_at_a_time(tmp_path: Path, runner: CliRunner) -> None:
+    result = runner.invoke(app, ["sweep", "-p", "real-leo", "--sigma", "0.01", "--jobs", "2", "--out", str(tmp_path)])
+    assert result.exit_code == 2 and "drives a real robot" in result.stderr

@@ -14,6 +14,7 @@ from rich.table import Table
 from mpmlctl.cli.app import JSON_OPTION, SET_OPTION, app, command, console, print_json
 from mpmlctl.errors import ConfigError
 from mpmlctl.profiles import load_profile
+from mpmlctl.registry import load_plugin
 from mpmlctl.sweep import SIGMA_KEY, Counts, Sweep, parse_grid, run_local
 
 
@@ -96,6 +97,11 @@ def sweep_command(
     if executor not in ("local", "ray"):
         raise ConfigError(f"--executor '{executor}': expected local or ray")
     base = load_profile(profile, overrides)
+    if getattr(load_plugin("plants", base.plant.plugin), "realtime", False) and (jobs > 1 or executor == "ray"):
+        raise ConfigError(
+            f"profile '{base.name}' drives a real robot: a sweep on it runs one cell at a time"
+            " (--jobs 1, --executor local)"
+        )
     axes: dict[str, list[str]] = {}
     if learners:
         axes["learner.plugin"] = _csv(learners)
