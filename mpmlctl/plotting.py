@@ -92,7 +92,7 @@ def learning_curves(runs: list[Path], out: Path) -> Path:
             mean, half = _band(np.array([s[1][:n] for s in series]))
             runs_text = "1 run" if len(members) == 1 else f"{len(members)} runs"
             ax.plot(steps, mean, color=color, label=f"{name} ({runs_text})")
-            ax.fill_between(steps, mean - half, mean + half, color=color, alpha=0.25, linewidth=0)
+            ax.fill_between(steps, np.maximum(mean - half, 0.0), mean + half, color=color, alpha=0.25, linewidth=0)
             ref = {
                 "L_u": nominal[0].cost_to_switch,
                 "L_l": nominal[1].cost_to_switch,
