@@ -113,7 +113,11 @@ def root_height(runs: list[Path], out: Path) -> Path:
     fig, ax = plt.subplots(figsize=(8, 3.5))
     first = resolve(Spec("run", str(runs[0])))[0]
     base = _greedy(nominal_profile(first), None, 0).trajectory or []
-    for i, run in enumerate(runs[:3]):
+    by_profile: dict[str, list[Path]] = defaultdict(list)
+    for run in runs:
+        by_profile[str(RunFolder(run).info()["profile"])].append(run)
+    shown = [run for rank in range(2) for _, group in sorted(by_profile.items()) for run in group[rank : rank + 1]]
+    for i, run in enumerate(shown[:4]):  # the first run of every profile, then their second runs
         profile, state, _ = resolve(Spec("run", str(run)))
         traj = np.array(_greedy(profile, state, 0).trajectory or [])
         ax.plot(traj[:, COLUMN["time"]], traj[:, COLUMN["h"]], color=f"C{i}", label=f"{profile.name} {run.name}")
