@@ -61,7 +61,9 @@ def test_a_vanished_port_is_a_hardware_error(launch: Launcher) -> None:
         hold = Hold()
         emu.ask("vanish")
         start = time.monotonic()
-        with pytest.raises(HardwareError, match="communication lost"):
+        # The loss shows on whichever comes first after the port closed: the next command or the next read.
+        lost = r"(communication lost|could not send the command).*torque switched off"
+        with pytest.raises(HardwareError, match=lost):
             for _ in range(20):
                 obs = plant.step(hold(obs))
         assert time.monotonic() - start < 0.5
