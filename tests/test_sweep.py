@@ -189,3 +189,11 @@ def test_bad_sweep_arguments_are_refused(tmp_path: Path, base: Path, runner: Cli
 def test_a_real_robot_sweep_runs_one_cell_at_a_time(tmp_path: Path, runner: CliRunner) -> None:
     result = runner.invoke(app, ["sweep", "-p", "real-leo", "--sigma", "0.01", "--jobs", "2", "--out", str(tmp_path)])
     assert result.exit_code == 2 and "drives a real robot" in result.stderr
+
+
+def test_grid_over_any_profile_key(tmp_path: Path, base: Path, runner: CliRunner) -> None:
+    result = runner.invoke(app, ["sweep", "-p", str(base), "--grid", "learner.gamma=0.9,0.97", "--seeds", "1",
+                                 "--steps", "40", "--out", str(tmp_path / "g"), "--json"])  # fmt: skip
+    assert result.exit_code == 0, result.output
+    assert sorted(r["values"]["learner.gamma"] for r in json.loads(result.stdout)) == ["0.9", "0.97"]
+    assert "gamma = 0.9\n" in (tmp_path / "g" / "profiles" / "base-gamma0.9.toml").read_text()

@@ -121,6 +121,7 @@ def sweep_command(
         TextColumn("{task.fields[rate]:>7.0f} steps/s"),
         TimeRemainingColumn(),
         console=console,
+        disable=json_out,
     ) as bar:
         task = bar.add_task("sweep", total=total, cells="", rate=0.0)
         start, first = time.monotonic(), None

@@ -67,3 +67,9 @@ def test_plot_draws_three_figures(runner: CliRunner, fast_profile: Path, tmp_pat
         assert (tmp_path / "figs" / name).stat().st_size > 10_000
     empty = runner.invoke(app, ["plot", str(tmp_path / "figs")])
     assert empty.exit_code == 2 and "no run folders" in empty.stderr
+
+
+def test_episodes_per_pose(runner: CliRunner) -> None:
+    result = runner.invoke(app, ["eval", "--profile", "ideal-nmpc", "--episodes", "2", "--json"])
+    assert result.exit_code == 0, result.output
+    assert sorted(e["pose"] for e in json.loads(result.stdout)["episodes"]) == [0, 0, 1, 1]

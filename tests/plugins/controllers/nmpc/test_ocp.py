@@ -26,9 +26,7 @@ def _cases() -> list[tuple[np.ndarray, np.ndarray]]:
     [("radau", 3, 4, 3e-3), ("radau", 2, 5, 1e-2), ("rk4", 10, 1, 5e-3)],
 )
 def test_interval_matches_fine_rk4(integrator: str, steps: int, newton: int, tolerance: float) -> None:
-    cfg = NmpcConfig.model_validate(
-        {"integrator": integrator, "integrator_steps": steps, "newton_iterations": newton}
-    )
+    cfg = NmpcConfig.model_validate({"integrator": integrator, "integrator_steps": steps, "newton_iterations": newton})
     rhs = leo_rhs()
     interval = ocp.interval_function(rhs, cfg)
     reference = rk4_control_step(rhs, cfg.interval_s, 400)

@@ -1,0 +1,61 @@
+"""`mpmlctl hw scan`, `hw check` and `emulate`, against the emulated bus on a real pty."""
+
+from __future__ import annotations
+
+import json
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from dxl_emulated import Launcher
+from mpmlctl_plugins.plants.dynamixel import DynamixelConfig
+from typer.testing import CliRunner
+
+from mpmlctl.cli import app
+
+
+def test_scan_lists_every_servo(launch: Launcher, runner: CliRunner) -> None:
+    emu = launch()
+    result = runner.invoke(app, ["hw", "scan", "--port", emu.port, "--json"])
+    assert result.exit_code == 0, result.output
+    found = json.loads(result.stdout)
+    assert [s["id"] for s in found] == [1, 2, 3, 4, 5, 6, 7]
+    assert all(s["model"] == "XM430-W210" and not s["torque_enabled"] for s in found)
+
+
+def test_check_passes_on_a_complete_bus(launch: Launcher, runner: CliRunner) -> None:
+    emu = launch()
+    result = runner.invoke(app, ["hw", "check", "--profile", "real-leo", "--set", f"plant.port={emu.port}"])
+    assert result.exit_code == 0, result.output
+    assert "are ready" in result.stdout
+
+
+def test_check_names_a_missing_servo(launch: Launcher, runner: CliRunner) -> None:
+    emu = launch([s for s in DynamixelConfig().servo_specs() if s.servo_id != 5])
+    result = runner.invoke(app, ["hw", "check", "--profile", "real-leo", "--set", f"plant.port={emu.port}"])
+    assert result.exit_code == 1
+    assert "5" in result.stdout and "problem(s) between profile 'real-leo' and the bus" in result.stderr
+
+
+def test_hw_commands_refuse_a_simulated_profile(runner: CliRunner) -> None:
+    result = runner.invoke(app, ["hw", "check", "--profile", "sim-mpml"])
+    assert result.exit_code == 2 and "give a dynamixel profile" in result.stderr
+
+
+def test_emulate_serves_until_interrupted(tmp_path: Path, runner: CliRunner) -> None:
+    link = tmp_path / "ttyLEO"
+    proc = subprocess.Popen([sys.executable, "-m", "mpmlctl", "emulate", "--profile", "real-leo", "--link", str(link)],
+                            stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)  # fmt: skip
+    try:
+        deadline = time.monotonic() + 60
+        while not link.exists() and time.monotonic() < deadline:
+            time.sleep(0.05)
+        result = runner.invoke(app, ["hw", "scan", "--port", str(link), "--json"])
+        assert result.exit_code == 0, result.output
+        assert len(json.loads(result.stdout)) == 7
+    finally:
+        proc.send_signal(signal.SIGINT)
+        stdout, _ = proc.communicate(timeout=30)
+    assert proc.returncode == 0 and "stopped after" in stdout
