@@ -16,6 +16,7 @@ import numpy as np
 from mpmlctl.contracts import Controller, FloatArray, Learner, Observation, Plant, Transition
 from mpmlctl.errors import ActionError
 from mpmlctl.leo import params
+from mpmlctl.leo.kinematics import root_height
 from mpmlctl.task import SquatTask, StepOutcome
 
 JOINTS, N_JOINTS = params.JOINTS, params.N_JOINTS
@@ -164,8 +165,6 @@ class Loop:
 def _row(
     obs: Observation, h_ref: float, u_nom: FloatArray, a: FloatArray, u: FloatArray, cost: float, mismatch: float
 ) -> list[float]:
-    from mpmlctl.leo.kinematics import root_height
-
     return [
         obs.time,
         *obs.q,

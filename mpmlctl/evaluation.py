@@ -22,6 +22,7 @@ import numpy as np
 from mpmlctl.contracts import State
 from mpmlctl.episode import TRAJECTORY_COLUMNS, EpisodeResult
 from mpmlctl.errors import RunError
+from mpmlctl.policy_file import Policy, install_policy, read_policy
 from mpmlctl.profiles import Profile, load_profile, profile_from_dict, read_toml
 from mpmlctl.runs import RunFolder, load_checkpoint
 from mpmlctl.training import POSE_NAMES, POSES, build_loop
@@ -102,42 +103,49 @@ def runs_under(root: Path) -> list[Path]:
     return sorted(p.parent for p in root.rglob("run.json")) if root.is_dir() else []
 
 
-def _run_source(path: Path) -> tuple[Profile, State, str]:
-    run = RunFolder(path)
-    info = run.info()
-    final = path / "final"
-    ckpt = load_checkpoint(final) if final.is_dir() else run.latest_checkpoint()
-    if ckpt is None or not ckpt.metrics:
-        raise RunError(f"run '{path}' has no completed test episode yet; train it longer (or resume it) first")
-    profile = profile_from_dict(read_toml(path / "profile.toml"), str(info["profile"]), str(path / "profile.toml"))
-    learner = {k[len(LEARNER_PREFIX) :]: v for k, v in ckpt.arrays.items() if k.startswith(LEARNER_PREFIX)}
-    return profile, learner, str(path)
+@dataclass(frozen=True)
+class Source:
+    """What a Spec stands for once read: a profile and, for runs and policies, what the learner knows."""
+
+    label: str
+    profile: Profile
+    learner_state: State | None = None
+    policy: Policy | None = None
 
 
-def resolve(spec: Spec) -> tuple[Profile, State | None, str]:
+def run_profile(path: Path) -> Profile:
+    """The resolved profile a run was trained with (reads no checkpoint)."""
+    name = str(RunFolder(path).info()["profile"])
+    return profile_from_dict(read_toml(path / "profile.toml"), name, str(path / "profile.toml"))
+
+
+def resolve(spec: Spec) -> Source:
     if spec.kind == "run":
-        return _run_source(Path(spec.target))
+        path = Path(spec.target)
+        run = RunFolder(path)
+        ckpt = load_checkpoint(path / "final") if (path / "final").is_dir() else run.latest_checkpoint()
+        if ckpt is None or not ckpt.metrics:
+            raise RunError(f"run '{path}' has no completed test episode yet; train it longer (or resume it) first")
+        learner = {k[len(LEARNER_PREFIX) :]: v for k, v in ckpt.arrays.items() if k.startswith(LEARNER_PREFIX)}
+        return Source(spec.target, run_profile(path), learner_state=learner)
     if spec.kind == "policy":
-        from mpmlctl.policy_file import read_policy
-
         policy = read_policy(Path(spec.target))
-        return policy.profile, None, spec.target
+        return Source(spec.target, policy.profile, policy=policy)
     profile = load_profile(spec.target, spec.overrides)
-    return profile, None, profile.name
+    return Source(profile.name, profile)
 
 
 def evaluate(spec: Spec, episodes: int = 1, save_dir: str | None = None) -> Evaluated:
     """Greedy episodes (``episodes`` from each start pose): no exploration, no learning."""
-    profile, learner_state, label = resolve(spec)
+    source = resolve(spec)
+    profile = source.profile
     loop = build_loop(profile)
     try:
         if loop.learner is not None:
-            if spec.kind == "policy":
-                from mpmlctl.policy_file import install_policy, read_policy
-
-                install_policy(loop.learner, read_policy(Path(spec.target)))
-            elif learner_state is not None:
-                loop.learner.restore(learner_state)
+            if source.policy is not None:
+                install_policy(loop.learner, source.policy)
+            elif source.learner_state is not None:
+                loop.learner.restore(source.learner_state)
         results = [
             loop.episode(pose, rng=None, learn=False, record=save_dir is not None)
             for _ in range(episodes)
@@ -146,10 +154,10 @@ def evaluate(spec: Spec, episodes: int = 1, save_dir: str | None = None) -> Eval
     finally:
         loop.plant.close()
     if save_dir is not None:
-        save_trajectories(Path(save_dir), label, results)
+        save_trajectories(Path(save_dir), source.label, results)
     for r in results:
         r.trajectory = None
-    return Evaluated(label, profile.name, model_label(profile), method_label(profile), results)
+    return Evaluated(source.label, profile.name, model_label(profile), method_label(profile), results)
 
 
 def save_trajectories(folder: Path, label: str, results: list[EpisodeResult]) -> None:
@@ -178,7 +186,8 @@ def _on_hardware(spec: Spec) -> bool:
     """A real-time plant has one robot and one port: its episodes must not run in parallel."""
     from mpmlctl.registry import load_plugin
 
-    return bool(getattr(load_plugin("plants", resolve(spec)[0].plant.plugin), "realtime", False))
+    profile = run_profile(Path(spec.target)) if spec.kind == "run" else resolve(spec).profile
+    return bool(getattr(load_plugin("plants", profile.plant.plugin), "realtime", False))
 
 
 @dataclass

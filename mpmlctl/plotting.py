@@ -21,7 +21,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 from mpmlctl.episode import TRAJECTORY_COLUMNS, EpisodeResult
-from mpmlctl.evaluation import Spec, ci95_half_width, resolve
+from mpmlctl.evaluation import Spec, ci95_half_width, resolve, run_profile
 from mpmlctl.leo.friction import NoFriction
 from mpmlctl.profiles import PluginSection, Profile
 from mpmlctl.runs import RunFolder, read_csv
@@ -79,7 +79,7 @@ def learning_curves(runs: list[Path], out: Path) -> Path:
         if rows:
             name = str(RunFolder(run).info()["profile"])
             groups[name].append(rows)
-            profiles.setdefault(name, resolve(Spec("run", str(run)))[0])
+            profiles.setdefault(name, run_profile(run))
     fig, axes = plt.subplots(len(CURVES), 1, figsize=(7, 2.1 * len(CURVES)), sharex=True)
     for index, (name, members) in enumerate(sorted(groups.items())):
         color = f"C{index}"
@@ -111,14 +111,15 @@ def learning_curves(runs: list[Path], out: Path) -> Path:
 
 def root_height(runs: list[Path], out: Path) -> Path:
     fig, ax = plt.subplots(figsize=(8, 3.5))
-    first = resolve(Spec("run", str(runs[0])))[0]
+    first = run_profile(runs[0])
     base = _greedy(nominal_profile(first), None, 0).trajectory or []
     by_profile: dict[str, list[Path]] = defaultdict(list)
     for run in runs:
         by_profile[str(RunFolder(run).info()["profile"])].append(run)
     shown = [run for rank in range(2) for _, group in sorted(by_profile.items()) for run in group[rank : rank + 1]]
     for i, run in enumerate(shown[:4]):  # the first run of every profile, then their second runs
-        profile, state, _ = resolve(Spec("run", str(run)))
+        source = resolve(Spec("run", str(run)))
+        profile, state = source.profile, source.learner_state
         traj = np.array(_greedy(profile, state, 0).trajectory or [])
         ax.plot(traj[:, COLUMN["time"]], traj[:, COLUMN["h"]], color=f"C{i}", label=f"{profile.name} {run.name}")
     base_arr = np.array(base)
@@ -140,7 +141,8 @@ def knee_control(runs: list[Path], out: Path) -> Path:
         firsts.setdefault(str(RunFolder(run).info()["profile"]), run)
     fig, axes = plt.subplots(len(firsts), 1, figsize=(8, 3.2 * len(firsts)), sharex=True, squeeze=False)
     for ax, (name, run) in zip(axes[:, 0], sorted(firsts.items()), strict=True):
-        profile, state, _ = resolve(Spec("run", str(run)))
+        source = resolve(Spec("run", str(run)))
+        profile, state = source.profile, source.learner_state
         learned = np.array(_greedy(profile, state, 0).trajectory or [])
         ideal = np.array(_greedy(nominal_profile(profile, idealized=True), None, 0).trajectory or [])
         ax.plot(learned[:, COLUMN["time"]], learned[:, COLUMN["u_knee"]], label=f"{name}: applied knee voltage")

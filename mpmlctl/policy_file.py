@@ -16,6 +16,7 @@ from __future__ import annotations
 import hashlib
 import io
 import json
+import tomllib
 import zipfile
 from dataclasses import dataclass
 from pathlib import Path
@@ -96,8 +97,6 @@ def read_policy(path: Path) -> Policy:
     arrays = {k[len(POLICY_PREFIX) :]: v for k, v in entries.items() if k.startswith(POLICY_PREFIX)}
     if _digest(arrays, toml) != meta.get("sha256"):
         raise RunError(f"'{path}': checksum mismatch; the policy file is corrupted")
-    import tomllib
-
     raw = tomllib.loads(toml.decode())
     profile = profile_from_dict(raw, str(meta.get("profile", path.stem)), f"{path} (profile snapshot)")
     return Policy(profile, arrays, meta)

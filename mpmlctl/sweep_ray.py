@@ -16,7 +16,7 @@ from typing import Any
 
 from mpmlctl.atomic import write_bytes
 from mpmlctl.errors import ConfigError
-from mpmlctl.sweep import Cell, Counts, Monitor, Sweep
+from mpmlctl.sweep import Cell, Counts, Monitor, Sweep, counts
 
 Files = dict[str, bytes]
 
@@ -85,12 +85,8 @@ def run_ray(sweep: Sweep, address: str | None, jobs: int, retries: int, monitor:
                     write_bytes(target, data)
                 sweep.record(cell, "done")
             if monitor is not None:
-                from mpmlctl.sweep import counts
-
                 monitor(counts(sweep, len(futures), failed))
             time.sleep(0.05)
     finally:
         ray.shutdown()
-    from mpmlctl.sweep import counts
-
     return counts(sweep, 0, failed)

@@ -55,7 +55,6 @@ EPISODE_COLUMNS = [
     "fallbacks",
     "cost",
 ]
-COMPONENTS = ("plant", "controller", "learner")
 
 
 def build_loop(profile: Profile) -> Loop:

@@ -13,8 +13,20 @@ from rich.table import Table
 
 from mpmlctl.cli.app import JSON_OPTION, SET_OPTION, app, command, console, print_json
 from mpmlctl.errors import ConfigError, RunError
-from mpmlctl.evaluation import COLUMNS, Spec, TableRow, evaluate_all, row_dict, runs_under, spec_for_path, table
+from mpmlctl.evaluation import (
+    COLUMNS,
+    Spec,
+    TableRow,
+    evaluate_all,
+    resolve,
+    row_dict,
+    runs_under,
+    spec_for_path,
+    table,
+)
 from mpmlctl.paper import TABLE_I
+from mpmlctl.policy_file import write_policy
+from mpmlctl.training import build_loop
 
 DEFAULT_PROFILES = ("ideal-nmpc", "sim-nmpc")
 SCALE = {"L_u": 10.0, "L_l": 10.0, "rmse": 1e4}
@@ -146,15 +158,11 @@ def export_command(
     output: Path = typer.Option(..., "-o", "--output", help="Policy file to write."),
 ) -> None:
     """Write RUN's greedy policy as a portable, checksummed file (no pickle)."""
-    from mpmlctl.policy_file import write_policy
-    from mpmlctl.training import build_loop
-
     spec = spec_for_path(run)
     if spec.kind != "run":
         raise RunError(f"'{run}' is not a run folder; export takes a folder made by 'mpmlctl train'")
-    from mpmlctl.evaluation import resolve
-
-    profile, state, _ = resolve(spec)
+    source = resolve(spec)
+    profile, state = source.profile, source.learner_state
     if profile.learner is None or state is None:
         raise RunError(f"run '{run}' has no learner to export")
     loop = build_loop(profile)
