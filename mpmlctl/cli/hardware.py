@@ -10,6 +10,7 @@ from types import FrameType
 from typing import Any
 
 import typer
+from pydantic import ValidationError
 from rich.table import Table
 
 from mpmlctl.cli.app import JSON_OPTION, SET_OPTION, app, command, console, print_json
@@ -99,8 +100,9 @@ def emulate_command(
         faults = FaultConfig(
             corrupt_probability=corrupt, drop_probability=drop, latency_ms=latency_ms, vanish_after_s=vanish_after
         )
-    except ValueError as exc:
-        raise ConfigError(f"fault options: {exc.errors()[0]['msg'] if hasattr(exc, 'errors') else exc}") from None
+    except ValidationError as exc:
+        err = exc.errors()[0]
+        raise ConfigError(f"fault option {err['loc'][0]}: {err['msg']}, found {err['input']!r}") from None
     stop = threading.Event()
 
     def request_stop(signum: int, frame: FrameType | None) -> None:

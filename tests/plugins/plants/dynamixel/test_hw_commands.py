@@ -59,3 +59,8 @@ def test_emulate_serves_until_interrupted(tmp_path: Path, runner: CliRunner) -> 
         proc.send_signal(signal.SIGINT)
         stdout, _ = proc.communicate(timeout=30)
     assert proc.returncode == 0 and "stopped after" in stdout
+
+
+def test_emulate_refuses_a_bad_fault_option(runner: CliRunner) -> None:
+    result = runner.invoke(app, ["emulate", "--drop", "2"])
+    assert result.exit_code == 2 and "fault option drop_probability" in result.stderr and "found 2.0" in result.stderr
