@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import itertools
 import json
-import os
 import subprocess
 import sys
 import time
@@ -146,10 +145,13 @@ class Sweep:
     def started(self, cell: Cell) -> bool:
         return (self.run_dir(cell) / "run.json").is_file()
 
+    def progress_path(self, cell: Cell, root: Path | None = None) -> Path:
+        return self.run_dir(cell, root).parent / f".s{cell.seed}.progress"
+
     def command(self, cell: Cell, root: Path | None = None) -> list[str]:
         """The ``mpmlctl train`` command of a cell: a fresh run, or a resume of the cell's folder."""
         run = self.run_dir(cell, root)
-        tail = ["--progress-file", str(run.parent / f".s{cell.seed}.progress")]
+        tail = ["--progress-file", str(self.progress_path(cell, root))]
         if self.started(cell):
             return [sys.executable, "-m", "mpmlctl", "train", "--resume", str(run), *tail]
         return [
@@ -171,7 +173,7 @@ class Sweep:
     def progress_steps(self, cell: Cell) -> int:
         if self.done(cell):
             return self.steps
-        return read_progress(self.run_dir(cell).parent / f".s{cell.seed}.progress")
+        return read_progress(self.progress_path(cell))
 
     def record(self, cell: Cell, state: str, error: str = "") -> None:
         entry = self.status.setdefault(cell.name, {"attempts": 0})
@@ -227,7 +229,6 @@ def run_local(sweep: Sweep, jobs: int, retries: int, monitor: Monitor | None = N
     running: dict[str, tuple[Cell, subprocess.Popen[bytes], Path]] = {}
     failed: set[str] = set()
     attempts = {c.name: 0 for c in pending}
-    env = dict(os.environ, MPMLCTL_SWEEP_CELL="1")
     try:
         while pending or running:
             while pending and len(running) < jobs:
@@ -235,7 +236,7 @@ def run_local(sweep: Sweep, jobs: int, retries: int, monitor: Monitor | None = N
                 sweep.run_dir(cell).parent.mkdir(parents=True, exist_ok=True)
                 log = sweep.run_dir(cell).parent / f".s{cell.seed}.log"
                 with log.open("ab") as handle:
-                    proc = subprocess.Popen(sweep.command(cell), stdout=subprocess.DEVNULL, stderr=handle, env=env)
+                    proc = subprocess.Popen(sweep.command(cell), stdout=subprocess.DEVNULL, stderr=handle)
                 running[cell.name] = (cell, proc, log)
                 sweep.record(cell, "running")
             for name, (cell, proc, log) in list(running.items()):
