@@ -23,7 +23,7 @@ from mpmlctl.contracts import State
 from mpmlctl.episode import TRAJECTORY_COLUMNS, EpisodeResult
 from mpmlctl.errors import RunError
 from mpmlctl.policy_file import Policy, install_policy, read_policy
-from mpmlctl.profiles import Profile, load_profile, profile_from_dict, read_toml
+from mpmlctl.profiles import Profile, load_profile
 from mpmlctl.runs import RunFolder, load_checkpoint
 from mpmlctl.training import POSE_NAMES, POSES, build_loop
 
@@ -113,12 +113,6 @@ class Source:
     policy: Policy | None = None
 
 
-def run_profile(path: Path) -> Profile:
-    """The resolved profile a run was trained with (reads no checkpoint)."""
-    name = str(RunFolder(path).info()["profile"])
-    return profile_from_dict(read_toml(path / "profile.toml"), name, str(path / "profile.toml"))
-
-
 def resolve(spec: Spec) -> Source:
     if spec.kind == "run":
         path = Path(spec.target)
@@ -127,7 +121,7 @@ def resolve(spec: Spec) -> Source:
         if ckpt is None or not ckpt.metrics:
             raise RunError(f"run '{path}' has no completed test episode yet; train it longer (or resume it) first")
         learner = {k[len(LEARNER_PREFIX) :]: v for k, v in ckpt.arrays.items() if k.startswith(LEARNER_PREFIX)}
-        return Source(spec.target, run_profile(path), learner_state=learner)
+        return Source(spec.target, run.profile(), learner_state=learner)
     if spec.kind == "policy":
         policy = read_policy(Path(spec.target))
         return Source(spec.target, policy.profile, policy=policy)
@@ -186,7 +180,7 @@ def _on_hardware(spec: Spec) -> bool:
     """A real-time plant has one robot and one port: its episodes must not run in parallel."""
     from mpmlctl.registry import load_plugin
 
-    profile = run_profile(Path(spec.target)) if spec.kind == "run" else resolve(spec).profile
+    profile = RunFolder(Path(spec.target)).profile() if spec.kind == "run" else resolve(spec).profile
     return bool(getattr(load_plugin("plants", profile.plant.plugin), "realtime", False))
 
 

@@ -21,7 +21,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 from mpmlctl.episode import TRAJECTORY_COLUMNS, EpisodeResult
-from mpmlctl.evaluation import Spec, ci95_half_width, resolve, run_profile
+from mpmlctl.evaluation import Spec, ci95_half_width, resolve
 from mpmlctl.leo.friction import NoFriction
 from mpmlctl.profiles import PluginSection, Profile
 from mpmlctl.runs import RunFolder, read_csv
@@ -79,7 +79,7 @@ def learning_curves(runs: list[Path], out: Path) -> Path:
         if rows:
             name = str(RunFolder(run).info()["profile"])
             groups[name].append(rows)
-            profiles.setdefault(name, run_profile(run))
+            profiles.setdefault(name, RunFolder(run).profile())
     fig, axes = plt.subplots(len(CURVES), 1, figsize=(7, 2.1 * len(CURVES)), sharex=True)
     for index, (name, members) in enumerate(sorted(groups.items())):
         color = f"C{index}"
@@ -111,7 +111,7 @@ def learning_curves(runs: list[Path], out: Path) -> Path:
 
 def root_height(runs: list[Path], out: Path) -> Path:
     fig, ax = plt.subplots(figsize=(8, 3.5))
-    first = run_profile(runs[0])
+    first = RunFolder(runs[0]).profile()
     base = _greedy(nominal_profile(first), None, 0).trajectory or []
     by_profile: dict[str, list[Path]] = defaultdict(list)
     for run in runs:

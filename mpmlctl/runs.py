@@ -32,6 +32,7 @@ import numpy as np
 from mpmlctl.atomic import fsync_dir, write_bytes, write_text
 from mpmlctl.contracts import State
 from mpmlctl.errors import RunError
+from mpmlctl.profiles import Profile, profile_from_dict, read_toml
 
 FORMAT = 1
 MIN_FREE_BYTES = 200 * 2**20
@@ -128,6 +129,11 @@ class RunFolder:
         if not isinstance(data, dict) or data.get("format") != FORMAT:
             raise RunError(f"{self.info_path}: unknown run format; it was written by another version of mpmlctl")
         return data
+
+    def profile(self) -> Profile:
+        """The resolved profile the run was trained with."""
+        path = self.path / "profile.toml"
+        return profile_from_dict(read_toml(path), str(self.info()["profile"]), str(path))
 
     def update_info(self, **changes: Any) -> None:
         data = self.info()

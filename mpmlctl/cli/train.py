@@ -11,7 +11,7 @@ from rich.table import Table
 
 from mpmlctl.cli.app import SET_OPTION, app, command, console
 from mpmlctl.errors import ConfigError, MpmlError
-from mpmlctl.profiles import Profile, load_profile, profile_from_dict, read_toml
+from mpmlctl.profiles import Profile, load_profile
 from mpmlctl.runs import RunFolder, check_writable, command_line, default_run_path, package_versions, write_progress
 from mpmlctl.training import Progress as TrainProgress
 from mpmlctl.training import Trainer, build_loop, summarize_test
@@ -29,8 +29,7 @@ def _resume_target(
         )
     if overrides:
         raise ConfigError("--set cannot change a run being resumed; start a new run instead")
-    profile = profile_from_dict(read_toml(resume / "profile.toml"), str(info["profile"]), str(resume / "profile.toml"))
-    return run, profile, info
+    return run, run.profile(), info
 
 
 def _progress_bar() -> Progress:
