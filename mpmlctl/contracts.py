@@ -9,9 +9,9 @@ Joint order everywhere: (ankle, knee, hip, arm). Angles in rad, rates in rad/s, 
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from typing import ClassVar, Protocol, runtime_checkable
+from typing import Any, ClassVar, Protocol, runtime_checkable
 
 import numpy as np
 import numpy.typing as npt
@@ -142,3 +142,28 @@ class Learner(Protocol):
     def snapshot(self) -> State: ...
 
     def restore(self, state: State) -> None: ...
+
+
+# --- optional batch extensions ------------------------------------------------------------------
+# Lock-step training steps many independent runs together. A plugin class may offer a batch method;
+# the core then calls it once for all the runs' instances of that class (in the runs' order) instead of
+# looping over the single method. A batch method must give exactly what the loop over the single
+# method gives, instance by instance (and update each instance's state and ``info`` the same way).
+
+
+@runtime_checkable
+class BatchPlant(Protocol):
+    @classmethod
+    def step_batch(cls, plants: Sequence[Any], u: Sequence[FloatArray]) -> list[Observation]:
+        """``[p.step(ui) for p, ui in zip(plants, u)]`` in one call."""
+        ...
+
+
+@runtime_checkable
+class BatchController(Protocol):
+    @classmethod
+    def act_batch(
+        cls, controllers: Sequence[Any], obs: Sequence[Observation], h_ref: Sequence[float]
+    ) -> list[FloatArray]:
+        """``[c.act(o, h) for c, o, h in zip(controllers, obs, h_ref)]`` in one call."""
+        ...
