@@ -3,13 +3,16 @@
     x_k -> task (setpoint, cost, falls) -> NMPC u_hat = pi_NMPC(x_k, h_ref) -> learner u_rl = pi(s_k) + n
         -> plant.step(clip(u_hat + u_rl)) -> x_{k+1} -> learner.update (reward from its own signal)
 
-The same loop serves learning episodes (exploration and updates) and greedy test episodes.
+The same loop serves learning episodes (exploration and updates) and greedy test episodes. It is a
+generator that yields the plant steps and nominal actions it needs (``mpmlctl.lockstep``), so that
+lock-step training can make them for many runs at once; ``Loop.episode`` runs it alone.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Generator
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -17,6 +20,7 @@ from mpmlctl.contracts import Controller, FloatArray, Learner, Observation, Plan
 from mpmlctl.errors import ActionError
 from mpmlctl.leo import params
 from mpmlctl.leo.kinematics import root_height
+from mpmlctl.lockstep import Call, Steps, run_alone
 from mpmlctl.task import SquatTask, StepOutcome
 
 JOINTS, N_JOINTS = params.JOINTS, params.N_JOINTS
@@ -79,10 +83,11 @@ class Loop:
     controller: Controller | None = None
     learner: Learner | None = None
 
-    def nominal(self, obs: Observation, h_ref: float) -> FloatArray:
+    def nominal(self, obs: Observation, h_ref: float) -> Generator[Call, Any, FloatArray]:
         if self.controller is None:
             return np.zeros(N_JOINTS)
-        return self.controller.act(obs, h_ref)
+        u: FloatArray = yield Call(self.controller, "act", (obs, h_ref))
+        return u
 
     def learned(self, obs: Observation, h_ref: float, u_nom: FloatArray, rng: np.random.Generator | None) -> FloatArray:
         if self.learner is None:
@@ -98,7 +103,19 @@ class Loop:
         max_steps: int | None = None,
         record: bool = False,
     ) -> EpisodeResult:
-        """Run one episode from start pose ``start`` (0 sitting, 1 standing, or drawn from a Generator).
+        """Run one episode alone; see ``episode_steps``."""
+        return run_alone(self.episode_steps(start, rng=rng, learn=learn, max_steps=max_steps, record=record))
+
+    def episode_steps(
+        self,
+        start: int | np.random.Generator,
+        *,
+        rng: np.random.Generator | None,
+        learn: bool,
+        max_steps: int | None = None,
+        record: bool = False,
+    ) -> Steps[EpisodeResult]:
+        """One episode from start pose ``start`` (0 sitting, 1 standing, or drawn from a Generator).
 
         ``rng`` None means greedy: no exploration noise.
         """
@@ -110,7 +127,7 @@ class Loop:
             self.controller.reset(obs, h_ref)
         if self.learner is not None:
             self.learner.reset()
-        u_nom = self.nominal(obs, h_ref)
+        u_nom = yield from self.nominal(obs, h_ref)
         a = self.learned(obs, h_ref, u_nom, rng)
 
         limit = task.episode_steps if max_steps is None else min(max_steps, task.episode_steps)
@@ -120,7 +137,7 @@ class Loop:
             u = np.clip(u_nom + a, -params.VOLTAGE_LIMIT, params.VOLTAGE_LIMIT)
             if not np.all(np.isfinite(u)):
                 raise ActionError(f"non-finite action at step {k}: nominal {u_nom}, learned {a}")
-            next_obs = plant.step(u)
+            next_obs: Observation = yield Call(plant, "step", (u,))
             if learn and pending is not None and self.learner is not None:
                 self.learner.update(pending)  # after the command has left: never delays it
             outcome = task.step(next_obs)
@@ -132,7 +149,7 @@ class Loop:
 
             last = outcome.done or k == limit - 1
             next_h_ref = outcome.h_ref_next
-            next_u_nom = np.zeros(N_JOINTS) if outcome.failed else self.nominal(next_obs, next_h_ref)
+            next_u_nom = np.zeros(N_JOINTS) if outcome.failed else (yield from self.nominal(next_obs, next_h_ref))
             next_a = np.zeros(N_JOINTS) if outcome.failed else self.learned(next_obs, next_h_ref, next_u_nom, rng)
             pending = Transition(
                 obs, h_ref, a, u_nom, next_obs, next_h_ref, next_a, outcome.cost, mismatch, outcome.failed

@@ -40,9 +40,11 @@ counted per step, not terminal.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
+import casadi as ca
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
@@ -50,6 +52,7 @@ from mpmlctl.contracts import FloatArray, Observation
 from mpmlctl.errors import ConfigError
 from mpmlctl.leo import kinematics as kin
 from mpmlctl.leo import params
+from mpmlctl.leo.compiled import CompiledFunction
 
 COST_SCALE = 0.001
 HEIGHT_WEIGHT = 50.0
@@ -110,9 +113,41 @@ class StepOutcome:
 
 def cost(q: FloatArray, qdot: FloatArray, h_ref: float) -> float:
     """The per-step cost L of a state (FACTS section 3, the code's weights)."""
-    h = float(kin.root_height(q))
-    xc = float(kin.com_x(q))
-    pitch = float(kin.torso_pitch(q))
+    return _cost(float(kin.root_height(q)), float(kin.com_x(q)), float(kin.torso_pitch(q)), qdot, h_ref)
+
+
+def next_setpoint(q: FloatArray, qdot: FloatArray, h_ref: float, config: TaskConfig) -> float:
+    """The switching rule (FACTS section 3), on the state after a step.
+
+    Near the low setpoint *and* with |zdot_com| below tolerance -> high; otherwise near the high
+    setpoint -> low; otherwise unchanged.
+    """
+    return _setpoint(float(kin.root_height(q)), float(kin.com_z_velocity(q, qdot)), h_ref, config)
+
+
+def is_fall(q: FloatArray, config: TaskConfig) -> bool:
+    """|a + b + hip| strictly greater than ``fall_pitch``."""
+    return _fall(float(kin.torso_pitch(q)), config)
+
+
+def is_failure(q: FloatArray, qdot: FloatArray, config: TaskConfig) -> bool:
+    """A fall, a joint rate beyond ``failure_rate``, the root below the ground, or a non-finite state."""
+    if not (np.all(np.isfinite(q)) and np.all(np.isfinite(qdot))):
+        return True
+    return _failure(qdot, float(kin.root_height(q)), float(kin.torso_pitch(q)), config)
+
+
+def constraint_violation(q: FloatArray) -> bool:
+    """Ankle, knee or hip outside its NMPC bounds, or CoM x outside [heel, tip] (the arm is not checked)."""
+    q = np.asarray(q, dtype=float)
+    return _violation(q, float(kin.com_x(q)))
+
+
+# The rules on the kinematic terms (h, x_c, pitch, zdot); the functions above and ``SquatTask.step``
+# differ only in how they evaluate the terms (numpy, or one compiled call per step).
+
+
+def _cost(h: float, xc: float, pitch: float, qdot: FloatArray, h_ref: float) -> float:
     terms = (
         (HEIGHT_WEIGHT * (h - h_ref)) ** 2
         + (COM_WEIGHT * (xc - params.X_SC)) ** 2
@@ -122,14 +157,7 @@ def cost(q: FloatArray, qdot: FloatArray, h_ref: float) -> float:
     return COST_SCALE * terms
 
 
-def next_setpoint(q: FloatArray, qdot: FloatArray, h_ref: float, config: TaskConfig) -> float:
-    """The switching rule (FACTS section 3), on the state after a step.
-
-    Near the low setpoint *and* with |zdot_com| below tolerance -> high; otherwise near the high
-    setpoint -> low; otherwise unchanged.
-    """
-    h = float(kin.root_height(q))
-    zdot = float(kin.com_z_velocity(q, qdot))
+def _setpoint(h: float, zdot: float, h_ref: float, config: TaskConfig) -> float:
     if abs(zdot) < config.zdot_tolerance and abs(h - config.h_low) < config.tolerance:
         return config.h_high
     if abs(h - config.h_high) < config.tolerance:
@@ -137,25 +165,29 @@ def next_setpoint(q: FloatArray, qdot: FloatArray, h_ref: float, config: TaskCon
     return h_ref
 
 
-def is_fall(q: FloatArray, config: TaskConfig) -> bool:
-    """|a + b + hip| strictly greater than ``fall_pitch``."""
-    return abs(float(kin.torso_pitch(q))) > config.fall_pitch
+def _fall(pitch: float, config: TaskConfig) -> bool:
+    return abs(pitch) > config.fall_pitch
 
 
-def is_failure(q: FloatArray, qdot: FloatArray, config: TaskConfig) -> bool:
-    """A fall, a joint rate beyond ``failure_rate``, the root below the ground, or a non-finite state."""
-    if not (np.all(np.isfinite(q)) and np.all(np.isfinite(qdot))):
-        return True
-    return is_fall(q, config) or bool(np.any(np.abs(qdot) > config.failure_rate)) or float(kin.root_height(q)) < 0.0
+def _failure(qdot: FloatArray, h: float, pitch: float, config: TaskConfig) -> bool:
+    return _fall(pitch, config) or bool(np.any(np.abs(qdot) > config.failure_rate)) or h < 0.0
 
 
-def constraint_violation(q: FloatArray) -> bool:
-    """Ankle, knee or hip outside its NMPC bounds, or CoM x outside [heel, tip] (the arm is not checked)."""
-    q = np.asarray(q, dtype=float)
-    joints = slice(0, 3)
-    outside = bool(np.any(q[joints] < params.Q_LOWER[joints]) or np.any(q[joints] > params.Q_UPPER[joints]))
-    xc = float(kin.com_x(q))
+_JOINTS = slice(0, 3)
+
+
+def _violation(q: FloatArray, xc: float) -> bool:
+    outside = bool(np.any(q[_JOINTS] < params.Q_LOWER[_JOINTS]) or np.any(q[_JOINTS] > params.Q_UPPER[_JOINTS]))
     return outside or not (kin.heel_x() <= xc <= kin.tip_x())
+
+
+@functools.cache
+def _compiled_terms() -> CompiledFunction:
+    """``terms(x) -> (h, x_c, pitch, zdot)`` (m, m, rad, m/s) at the state x = (q, qdot), compiled."""
+    x = ca.SX.sym("x", 8)
+    q, qdot = x[:4], x[4:]
+    out = ca.vertcat(kin.root_height(q), kin.com_x(q), kin.torso_pitch(q), kin.com_z_velocity(q, qdot))
+    return CompiledFunction(ca.Function("task_terms", [x], [out]))
 
 
 def mismatch(q_next: FloatArray, q_ideal_next: FloatArray) -> float:
@@ -220,11 +252,20 @@ class SquatTask:
             raise RuntimeError("SquatTask.step after a failure: call start() for a new episode")
         q, qdot = obs_next.q, obs_next.qdot
         config = self.config
-        failed = is_failure(q, qdot, config)
-        fell = bool(np.all(np.isfinite(q))) and is_fall(q, config)
-        step_cost = cost(q, qdot, self.h_ref) if not failed or np.all(np.isfinite(obs_next.x)) else math.inf
-        violation = bool(np.all(np.isfinite(q))) and constraint_violation(q)
-        h_next = self.h_ref if failed else next_setpoint(q, qdot, self.h_ref, config)
+        finite = bool(np.all(np.isfinite(q)) and np.all(np.isfinite(qdot)))
+        if finite:
+            h, xc, pitch, zdot = _compiled_terms()(np.concatenate((q, qdot)))[0].tolist()
+            failed = _failure(qdot, h, pitch, config)
+            fell = _fall(pitch, config)
+            step_cost = _cost(h, xc, pitch, qdot, self.h_ref)
+            violation = _violation(q, xc)
+            h_next = self.h_ref if failed else _setpoint(h, zdot, self.h_ref, config)
+        else:
+            q_finite = bool(np.all(np.isfinite(q)))
+            failed, h_next = True, self.h_ref
+            fell = q_finite and is_fall(q, config)
+            violation = q_finite and constraint_violation(q)
+            step_cost = math.inf
         switched = h_next != self.h_ref
         self.steps += 1
         self.switches += int(switched)

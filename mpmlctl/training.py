@@ -8,8 +8,9 @@ resumed run finishes bit-identical to an uninterrupted one.
 
 from __future__ import annotations
 
+import logging
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -20,10 +21,12 @@ from mpmlctl.contracts import State
 from mpmlctl.episode import EpisodeResult, Loop
 from mpmlctl.errors import ConfigError, RunError
 from mpmlctl.leo.dynamics import one_step
+from mpmlctl.lockstep import Steps, drive
 from mpmlctl.profiles import Profile
 from mpmlctl.runs import Checkpoint, RunFolder
 from mpmlctl.task import SquatTask
 
+log = logging.getLogger(__name__)
 POSES = (0, 1)
 POSE_NAMES = ("sitting", "standing")
 METRIC_COLUMNS = [
@@ -118,6 +121,9 @@ class Trainer:
     metrics: list[dict[str, Any]] = field(default_factory=list)
     episode_rows: list[dict[str, Any]] = field(default_factory=list)
     rng: np.random.Generator = field(init=False)
+    boundary: Checkpoint | None = None
+    """The last episode boundary (what an interrupted run saves)."""
+    done: bool = False
     saved_steps: int = 0
 
     def __post_init__(self) -> None:
@@ -156,13 +162,18 @@ class Trainer:
         return path
 
     # -- the protocol ----------------------------------------------------------------------------
-    def test_pair(self) -> list[dict[str, Any]]:
-        rows = [metric_row(self.steps, self.episodes, self.loop.episode(pose, rng=None, learn=False)) for pose in POSES]
+    def test_pair(self) -> Steps[list[dict[str, Any]]]:
+        rows = []
+        for pose in POSES:
+            result = yield from self.loop.episode_steps(pose, rng=None, learn=False)
+            rows.append(metric_row(self.steps, self.episodes, result))
         self.metrics.extend(rows)
         return rows
 
-    def learning_episode(self) -> EpisodeResult:
-        result = self.loop.episode(self.rng, rng=self.rng, learn=True, max_steps=self.total_steps - self.steps)
+    def learning_episode(self) -> Steps[EpisodeResult]:
+        result = yield from self.loop.episode_steps(
+            self.rng, rng=self.rng, learn=True, max_steps=self.total_steps - self.steps
+        )
         self.steps += result.steps
         self.episodes += 1
         self.episode_rows.append(
@@ -181,28 +192,31 @@ class Trainer:
         )
         return result
 
-    def train(self, on_episode: Callable[[Progress], None] | None = None) -> Checkpoint:
-        """Learn until ``total_steps``; on KeyboardInterrupt save the last episode boundary and re-raise."""
+    def training(self, on_episode: Callable[[Progress], None] | None = None) -> Steps[Checkpoint]:
+        """Learn until ``total_steps``, keeping ``boundary``, the checkpoint of the last episode boundary."""
         training = self.profile.training
-        boundary = self.checkpoint()
+        self.boundary = self.checkpoint()
         last_test: list[dict[str, Any]] = self.metrics[-2:]
-        try:
-            while self.steps < self.total_steps:
-                self.learning_episode()
-                if self.episodes % training.test_every_episodes == 0 or self.steps >= self.total_steps:
-                    last_test = self.test_pair()
-                boundary = self.checkpoint()
-                if self.episodes % training.checkpoint_every_episodes == 0 and self.steps < self.total_steps:
-                    self.save(boundary)
-                if on_episode is not None:
-                    on_episode(self.progress(last_test))
-        except KeyboardInterrupt:
-            self.saved_steps = boundary.steps
-            self.save(boundary)
-            raise
-        self.save(boundary)
-        self.save(boundary, "final")
-        return boundary
+        while self.steps < self.total_steps:
+            yield from self.learning_episode()
+            if self.episodes % training.test_every_episodes == 0 or self.steps >= self.total_steps:
+                last_test = yield from self.test_pair()
+            self.boundary = self.checkpoint()
+            if self.episodes % training.checkpoint_every_episodes == 0 and self.steps < self.total_steps:
+                self.save(self.boundary)
+            if on_episode is not None:
+                on_episode(self.progress(last_test))
+        self.save(self.boundary)
+        self.save(self.boundary, "final")
+        self.done = True
+        return self.boundary
+
+    def train(self, on_episode: Callable[[Progress], None] | None = None) -> Checkpoint:
+        """Train alone: a batch of one (see ``train_together``)."""
+        (result,) = train_together([self], [on_episode])
+        if isinstance(result, Exception):
+            raise result
+        return result
 
     def progress(self, last_test: list[dict[str, Any]]) -> Progress:
         falls = sum(int(r["falls"]) for r in self.episode_rows)
@@ -220,3 +234,26 @@ def summarize_test(rows: list[dict[str, Any]]) -> dict[str, float]:
         return found[0] if found else math.nan
 
     return {"squats": float(np.mean([float(r["squats"]) for r in rows])), "L_u": value("L_u"), "L_l": value("L_l")}
+
+
+def train_together(
+    trainers: Sequence[Trainer], on_episode: Sequence[Callable[[Progress], None] | None]
+) -> list[Checkpoint | Exception]:
+    """Train several runs in lock step in this process (``mpmlctl.lockstep``); each run's result or error.
+
+    On KeyboardInterrupt every unfinished run saves its last episode boundary, then it is re-raised.
+    """
+    runs = [trainer.training(callback) for trainer, callback in zip(trainers, on_episode, strict=True)]
+    try:
+        return drive(runs)
+    except KeyboardInterrupt:
+        for trainer in trainers:
+            if trainer.boundary is not None and not trainer.done:
+                trainer.saved_steps = trainer.boundary.steps
+                try:
+                    trainer.save(trainer.boundary)
+                except Exception as exc:  # one run's failing save must not cost the others theirs
+                    log.error(
+                        "%s: could not save the checkpoint at step %d: %s", trainer.run.path, trainer.saved_steps, exc
+                    )
+        raise

@@ -23,8 +23,7 @@ def _trajectory(rng: np.random.Generator, steps: int, start: int) -> list[Observ
     q = params.STANDING + 0.3 * np.sin(phase) + 0.02 * rng.standard_normal((steps, 4))
     qdot = 2.0 * np.cos(phase) + 0.2 * rng.standard_normal((steps, 4))
     return [
-        Observation(q=q[i], qdot=qdot[i], temperature=params.AMBIENT_TEMPERATURE, time=dt * i)
-        for i in range(steps)
+        Observation(q=q[i], qdot=qdot[i], temperature=params.AMBIENT_TEMPERATURE, time=dt * i) for i in range(steps)
     ]
 
 

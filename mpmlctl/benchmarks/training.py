@@ -10,6 +10,7 @@ import time
 from pathlib import Path
 
 from mpmlctl.bench import BenchContext, Figure, benchmark
+from mpmlctl.lockstep import run_alone
 from mpmlctl.profiles import load_profile
 from mpmlctl.runs import RunFolder
 from mpmlctl.training import Trainer, build_loop
@@ -36,7 +37,7 @@ def bench_train(ctx: BenchContext) -> list[Figure]:
         samples = []
         for _ in range(ctx.repeats(20)):
             start = time.perf_counter()
-            steps = trainer.learning_episode().steps
+            steps = run_alone(trainer.learning_episode()).steps
             trainer.save(trainer.checkpoint())
             samples.append((time.perf_counter() - start) / steps)
     loop.plant.close()

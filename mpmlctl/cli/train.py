@@ -1,8 +1,14 @@
-"""``mpmlctl train``: learn a compensation on top of the nominal controller, with run folders and resume."""
+"""``mpmlctl train``: learn a compensation on top of the nominal controller, with run folders and resume.
+
+``--seeds 0-9`` trains several seeds of a profile in lock step in one process (``mpmlctl.lockstep``),
+each into its own ordinary run folder; one run is a batch of one.
+"""
 
 from __future__ import annotations
 
 import shutil
+from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 
 import typer
@@ -10,26 +16,86 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TaskProgressC
 from rich.table import Table
 
 from mpmlctl.cli.app import SET_OPTION, app, command, console
+from mpmlctl.episode import Loop
 from mpmlctl.errors import ConfigError, MpmlError
 from mpmlctl.profiles import Profile, load_profile
-from mpmlctl.runs import RunFolder, check_writable, command_line, default_run_path, package_versions, write_progress
+from mpmlctl.runs import (
+    Checkpoint,
+    RunFolder,
+    check_writable,
+    command_line,
+    default_run_path,
+    package_versions,
+    write_progress,
+)
 from mpmlctl.training import Progress as TrainProgress
-from mpmlctl.training import Trainer, build_loop, summarize_test
+from mpmlctl.training import Trainer, build_loop, summarize_test, train_together
+
+MAX_SEEDS = 256
+"""More runs than this in one process is a sweep, not a batch."""
 
 
-def _resume_target(
-    resume: Path, profile_name: str | None, overrides: list[str]
-) -> tuple[RunFolder, Profile, dict[str, object]]:
-    run = RunFolder(resume)
-    info = run.info()
-    if profile_name is not None and Path(profile_name).stem != info["profile"]:
-        raise ConfigError(
-            f"--resume {resume}: that run is of profile '{info['profile']}', not '{profile_name}';"
-            " drop --profile or resume a run of that profile"
-        )
+def parse_seeds(text: str) -> list[int]:
+    """``"0-9"``, ``"0,3,5"`` or a mix (``"0-2,7"``) -> distinct non-negative seeds in the given order."""
+    seeds: list[int] = []
+    for part in text.split(","):
+        low, dash, high = part.strip().partition("-")
+        try:
+            span = range(int(low), int(high) + 1) if dash else range(int(low), int(low) + 1)
+        except ValueError:
+            raise ConfigError(f"--seeds '{text}': '{part}' is not a seed or a range like 0-9") from None
+        if not span or span.start < 0:
+            raise ConfigError(f"--seeds '{text}': '{part}' is empty or negative; write for example 0-9")
+        seeds.extend(s for s in span if s not in seeds)
+    if len(seeds) > MAX_SEEDS:
+        raise ConfigError(f"--seeds '{text}' gives {len(seeds)} runs; at most {MAX_SEEDS} (use mpmlctl sweep)")
+    return seeds
+
+
+@dataclass
+class Target:
+    """One run of the batch: its folder (None until created), profile, seed and step budget."""
+
+    profile: Profile
+    seed: int
+    total: int
+    run: RunFolder | None = None
+    created: bool = False
+
+
+def _resume_targets(
+    resume: list[Path], profile_name: str | None, overrides: list[str], steps: int | None
+) -> list[Target]:
     if overrides:
         raise ConfigError("--set cannot change a run being resumed; start a new run instead")
-    return run, run.profile(), info
+    targets = []
+    for path in resume:
+        run = RunFolder(path)
+        info = run.info()
+        if profile_name is not None and Path(profile_name).stem != info["profile"]:
+            raise ConfigError(
+                f"--resume {path}: that run is of profile '{info['profile']}', not '{profile_name}';"
+                " drop --profile or resume a run of that profile"
+            )
+        total = steps or int(info["steps"])
+        targets.append(Target(run.profile(), int(info["seed"]), total, run))
+    return targets
+
+
+def _new_targets(
+    profile: str, overrides: list[str], seeds: list[int], steps: int | None, dry_run: bool
+) -> list[Target]:
+    resolved = load_profile(profile, overrides)
+    if dry_run:
+        if "dry_run" not in type(resolved.plant.config).model_fields:
+            raise ConfigError(
+                f"--dry-run is for hardware plants (plugin dynamixel); profile '{resolved.name}' uses"
+                f" '{resolved.plant.plugin}', which never moves a motor anyway"
+            )
+        resolved = load_profile(profile, [*overrides, "plant.dry_run=true"])
+    if resolved.learner is None:
+        raise ConfigError(f"profile '{resolved.name}' has no [learner] section; nothing to train (try 'mpmlctl eval')")
+    return [Target(resolved, seed, steps or resolved.training.steps) for seed in seeds]
 
 
 def _progress_bar() -> Progress:
@@ -57,11 +123,16 @@ def _test_text(rows: list[dict[str, object]]) -> str:
 @command
 def train_command(
     profile: str | None = typer.Option(None, "--profile", "-p", help="Profile name or .toml path."),
-    steps: int | None = typer.Option(None, "--steps", min=1, help="Learning steps (default: the profile's)."),
+    steps: int | None = typer.Option(None, "--steps", min=1, help="Learning steps per run (default: the profile's)."),
     seed: int = typer.Option(0, "--seed", min=0, help="Seed of every random choice in the run."),
+    seeds: str | None = typer.Option(
+        None, "--seeds", help="Train these seeds in lock step in one process, e.g. 0-9 or 0,3,5 (one run folder each)."
+    ),
     overrides: list[str] = SET_OPTION,
     out: Path = typer.Option(Path("runs"), "--out", help="Folder under which run folders are made."),
-    resume: Path | None = typer.Option(None, "--resume", help="Continue this run folder from its last checkpoint."),
+    resume: list[Path] = typer.Option(
+        [], "--resume", help="Continue this run folder from its last checkpoint (repeat to resume a batch)."
+    ),
     dry_run: bool = typer.Option(
         False, "--dry-run", help="Hardware: read sensors and log the commands that would be sent; torque stays off."
     ),
@@ -69,110 +140,153 @@ def train_command(
     progress_file: Path | None = typer.Option(None, "--progress-file", hidden=True, help="Write steps here (sweep)."),
 ) -> None:
     """Train PROFILE's learner on its plant, with greedy test episodes and checkpoints."""
-    if resume is not None and dry_run:
+    if resume and dry_run:
         raise ConfigError("--dry-run starts a new run; it cannot be combined with --resume")
-    if resume is not None:
-        run, resolved, info = _resume_target(resume, profile, overrides)
-        seed = int(info["seed"])  # type: ignore[call-overload]
-        total = steps or int(info["steps"])  # type: ignore[call-overload]
+    if resume and seeds is not None:
+        raise ConfigError("--seeds starts new runs; to resume a batch, repeat --resume RUN for each run")
+    if seeds is not None and run_dir is not None:
+        raise ConfigError("--run-dir names one run folder; it cannot be combined with --seeds")
+    if resume:
+        targets = _resume_targets(resume, profile, overrides, steps)
     else:
         if profile is None:
             raise ConfigError("train needs --profile NAME (see 'mpmlctl profiles') or --resume RUN")
-        resolved = load_profile(profile, overrides)
-        if dry_run:
-            if "dry_run" not in type(resolved.plant.config).model_fields:
-                raise ConfigError(
-                    f"--dry-run is for hardware plants (plugin dynamixel); profile '{resolved.name}' uses"
-                    f" '{resolved.plant.plugin}', which never moves a motor anyway"
-                )
-            resolved = load_profile(profile, [*overrides, "plant.dry_run=true"])
-        if resolved.learner is None:
-            raise ConfigError(
-                f"profile '{resolved.name}' has no [learner] section; nothing to train (try 'mpmlctl eval')"
-            )
-        total = steps or resolved.training.steps
+        targets = _new_targets(profile, overrides, parse_seeds(seeds) if seeds else [seed], steps, dry_run)
         check_writable(run_dir.parent if run_dir is not None else out)
-    loop = build_loop(resolved)
-    created = False
+    loops: list[Loop] = []
     try:
-        if resume is None:
+        for target in targets:
+            loops.append(build_loop(target.profile))
+        if len(loops) > 1 and any(loop.plant.realtime for loop in loops):
+            raise ConfigError("a batch cannot drive a real robot: train one run at a time on hardware")
+        trainers = _start(targets, loops, out, run_dir)
+        results = _train(trainers, progress_file)
+    except BaseException as exc:
+        reported = [_stopped(target, exc) for target in targets]
+        if len(targets) == 1 and reported[0] is not None:
+            raise reported[0] from exc
+        raise
+    finally:
+        for loop in loops:
+            loop.plant.close()
+    _report(trainers, targets, results)
+
+
+def _start(targets: list[Target], loops: list[Loop], out: Path, run_dir: Path | None) -> list[Trainer]:
+    """Create (or open) every run folder and its trainer; restore the resumed ones."""
+    trainers = []
+    for target, loop in zip(targets, loops, strict=True):
+        if target.run is None:
             info = {
-                "profile": resolved.name,
-                "seed": seed,
-                "steps": total,
+                "profile": target.profile.name,
+                "seed": target.seed,
+                "steps": target.total,
                 "command": command_line(),
                 "versions": package_versions(),
                 "status": "running",
             }
-            path = run_dir if run_dir is not None else default_run_path(out, resolved.name, seed)
-            run = RunFolder.create(path, resolved.to_toml(), info)
-            created = True
-        trainer = Trainer(resolved, loop, run, seed, total)
-        latest = run.latest_checkpoint() if resume is not None else None
+            path = run_dir if run_dir is not None else default_run_path(out, target.profile.name, target.seed)
+            target.run = RunFolder.create(path, target.profile.to_toml(), info)
+            target.created = True
+        trainer = Trainer(target.profile, loop, target.run, target.seed, target.total)
+        latest = None if target.created else target.run.latest_checkpoint()
         if latest is not None:
             trainer.restore(latest)
-            console.print(f"resuming {run.path} at step {trainer.steps}")
-        _train(trainer, run, progress_file)
-    except BaseException as exc:
-        if created and not run.checkpoint_folders():
-            shutil.rmtree(run.path, ignore_errors=True)  # nothing worth resuming: leave no half-made folder
-        elif isinstance(exc, MpmlError):
-            run.update_info(status="stopped", error=str(exc))
-            raise type(exc)(f"{exc}; the run is kept, resume with: mpmlctl train --resume {run.path}") from exc
-        raise
-    finally:
-        loop.plant.close()
+            console.print(f"resuming {target.run.path} at step {trainer.steps}")
+        trainers.append(trainer)
+    return trainers
 
 
-def _train(trainer: Trainer, run: RunFolder, progress_file: Path | None) -> None:
+def _resume_hint(trainers: list[Trainer]) -> str:
+    return "mpmlctl train " + " ".join(f"--resume {t.run.path}" for t in trainers)
+
+
+def _stopped(target: Target, exc: BaseException) -> MpmlError | None:
+    """Record why a run stopped; a freshly made run with nothing in it is removed instead."""
+    run = target.run
+    if run is None:
+        return None
+    if target.created and not run.checkpoint_folders():
+        shutil.rmtree(run.path, ignore_errors=True)  # nothing worth resuming: leave no half-made folder
+        return None
+    if isinstance(exc, MpmlError):
+        run.update_info(status="stopped", error=str(exc))
+        return type(exc)(f"{exc}; the run is kept, resume with: mpmlctl train --resume {run.path}")
+    return None
+
+
+def _train(trainers: list[Trainer], progress_file: Path | None) -> list[Checkpoint | Exception]:
     with _progress_bar() as bar:
-        task = bar.add_task(
-            trainer.profile.name,
-            total=trainer.total_steps,
-            completed=trainer.steps,
-            rate=0.0,
-            episodes=trainer.episodes,
-            falls=0,
-            test="-",
-        )
-        start_steps = trainer.steps
-
-        logged_tests = len(trainer.metrics)
-
-        def show(p: TrainProgress) -> None:
-            nonlocal logged_tests
-            elapsed = bar.tasks[0].elapsed or 1e-9
-            rate = (p.steps - start_steps) / elapsed
-            test = _test_text(p.last_test)
-            bar.update(task, completed=p.steps, rate=rate, episodes=p.episodes, falls=p.falls, test=test)
-            if not console.is_terminal and len(trainer.metrics) > logged_tests:  # a log file sees each test pair
-                logged_tests = len(trainer.metrics)
-                console.print(
-                    f"step {p.steps}/{p.total}  {rate:.0f} steps/s  episodes {p.episodes}"
-                    f"  falls {p.falls}  test: {test}",
-                    markup=False,
-                    highlight=False,
-                )
-            if progress_file is not None:
-                write_progress(progress_file, p.steps, p.total)
-
+        callbacks = [_display(bar, trainer, progress_file) for trainer in trainers]
         try:
-            trainer.train(show)
+            return train_together(trainers, callbacks)
         except KeyboardInterrupt:
-            run.update_info(status="interrupted")
+            unfinished = [t for t in trainers if not t.done]
+            for trainer in unfinished:
+                trainer.run.update_info(status="interrupted")
             bar.stop()
+            saved = ", ".join(str(t.saved_steps) for t in unfinished)
             typer.echo(
-                f"interrupted; checkpoint saved at step {trainer.saved_steps}. "
-                f"Resume with: mpmlctl train --resume {run.path}",
-                err=True,
+                f"interrupted; checkpoint saved at step {saved}. Resume with: {_resume_hint(unfinished)}", err=True
             )
             raise typer.Exit(130) from None
-    run.update_info(status="done")
-    _print_summary(trainer, run)
 
 
-def _print_summary(trainer: Trainer, run: RunFolder) -> None:
-    table = Table(title=f"{trainer.profile.name}: last test episodes after {trainer.steps} steps")
+def _report(trainers: list[Trainer], targets: list[Target], results: list[Checkpoint | Exception]) -> None:
+    """Each finished run's summary; the runs that stopped with an error are recorded and reported."""
+    errors: list[Exception] = []
+    for trainer, target, result in zip(trainers, targets, results, strict=True):
+        if isinstance(result, Exception):
+            errors.append(_stopped(target, result) or result)
+        else:
+            trainer.run.update_info(status="done")
+            _print_summary(trainer)
+    if len(trainers) == 1 and errors:
+        if errors[0] is results[0]:
+            raise errors[0]
+        raise errors[0] from results[0]  # type: ignore[misc]
+    if errors:
+        for error in errors:
+            typer.echo(f"error: {error}", err=True)
+        raise MpmlError(f"{len(errors)} of {len(trainers)} runs stopped with an error (see above)")
+
+
+def _display(bar: Progress, trainer: Trainer, progress_file: Path | None) -> Callable[[TrainProgress], None]:
+    """The callback that shows one run's progress after each learning episode (one bar per run)."""
+    task = bar.add_task(
+        f"{trainer.profile.name} s{trainer.seed}",
+        total=trainer.total_steps,
+        completed=trainer.steps,
+        rate=0.0,
+        episodes=trainer.episodes,
+        falls=0,
+        test="-",
+    )
+    start_steps = trainer.steps
+    logged_tests = len(trainer.metrics)
+
+    def show(p: TrainProgress) -> None:
+        nonlocal logged_tests
+        elapsed = bar.tasks[task].elapsed or 1e-9
+        rate = (p.steps - start_steps) / elapsed
+        test = _test_text(p.last_test)
+        bar.update(task, completed=p.steps, rate=rate, episodes=p.episodes, falls=p.falls, test=test)
+        if not console.is_terminal and len(trainer.metrics) > logged_tests:  # a log file sees each test pair
+            logged_tests = len(trainer.metrics)
+            console.print(
+                f"{trainer.profile.name} s{trainer.seed}: step {p.steps}/{p.total}  {rate:.0f} steps/s"
+                f"  episodes {p.episodes}  falls {p.falls}  test: {test}",
+                markup=False,
+                highlight=False,
+            )
+        if progress_file is not None:
+            write_progress(progress_file, p.steps, p.total)
+
+    return show
+
+
+def _print_summary(trainer: Trainer) -> None:
+    table = Table(title=f"{trainer.profile.name} s{trainer.seed}: last test episodes after {trainer.steps} steps")
     for column in ("pose", "squats", "L", "E", "falls", "violations", "rmse"):
         table.add_column(column)
     for row in trainer.metrics[-2:]:
@@ -187,4 +301,4 @@ def _print_summary(trainer: Trainer, run: RunFolder) -> None:
             f"{float(row['rmse']):.3g}",
         )
     console.print(table)
-    console.print(f"run folder: {run.path}")
+    console.print(f"run folder: {trainer.run.path}")

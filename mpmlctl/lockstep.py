@@ -1,0 +1,87 @@
+"""Lock-step execution: many independent runs step together in one process.
+
+An episode (``mpmlctl.episode``) is a generator. Wherever it needs a plant step or a nominal action it
+yields a ``Call`` and receives the result. ``drive`` advances a list of such generators in lock step:
+each round it gathers their pending calls, groups them by the target's class and method, and makes
+one call per group, to the class's batch method where the plugin offers one (``step_batch``,
+``act_batch``; see ``mpmlctl.contracts``), else one call per target. A single run is a batch of one.
+
+Each run keeps its own components and random generator, so the order in which runs are served within
+a round cannot change a run's result.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Generator, Sequence
+from dataclasses import dataclass
+from typing import Any, TypeVar
+
+T = TypeVar("T")
+
+
+@dataclass(frozen=True, slots=True)
+class Call:
+    """``target.method(*args)``, to be made by the driver."""
+
+    target: Any
+    method: str
+    args: tuple[Any, ...]
+
+
+Steps = Generator[Call, Any, T]
+"""A computation that yields the calls it needs and returns its result."""
+
+
+def _execute(calls: Sequence[Call]) -> list[Any]:
+    """Make calls of one class and method: one batch call if the class offers it."""
+    first = calls[0]
+    batch = getattr(type(first.target), f"{first.method}_batch", None)
+    if batch is not None:
+        columns = list(zip(*(c.args for c in calls), strict=True))
+        return list(batch([c.target for c in calls], *columns))
+    return [getattr(c.target, c.method)(*c.args) for c in calls]
+
+
+def drive(runs: Sequence[Steps[T]]) -> list[T | Exception]:
+    """Advance every run to its end; a run that raises an ``Exception`` is dropped with it as its result.
+
+    A ``BaseException`` that is not an ``Exception`` (KeyboardInterrupt, SystemExit) stops every run and
+    propagates. An error raised by a batch call is thrown into each run of that batch.
+    """
+    results: list[T | Exception | None] = [None] * len(runs)
+    pending: dict[int, Call] = {}
+
+    def advance(i: int, value: Any = None, error: Exception | None = None) -> None:
+        try:
+            pending[i] = runs[i].throw(error) if error is not None else runs[i].send(value)
+        except StopIteration as stop:
+            pending.pop(i, None)
+            results[i] = stop.value
+        except Exception as exc:
+            pending.pop(i, None)
+            results[i] = exc
+
+    for i in range(len(runs)):
+        advance(i)
+    while pending:
+        groups: dict[tuple[type, str], list[int]] = {}
+        for i, call in pending.items():
+            groups.setdefault((type(call.target), call.method), []).append(i)
+        for members in groups.values():
+            try:
+                values = _execute([pending[i] for i in members])
+            except Exception as exc:
+                for i in members:
+                    advance(i, error=exc)
+                continue
+            for i, value in zip(members, values, strict=True):
+                advance(i, value)
+    return results  # type: ignore[return-value]
+
+
+def run_alone(steps: Steps[T]) -> T:
+    """Drive one run; its error is raised here."""
+    (result,) = drive([steps])
+    if isinstance(result, Exception):
+        raise result
+    return result
