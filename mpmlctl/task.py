@@ -113,7 +113,8 @@ class StepOutcome:
 
 def cost(q: FloatArray, qdot: FloatArray, h_ref: float) -> float:
     """The per-step cost L of a state (FACTS section 3, the code's weights)."""
-    return _cost(float(kin.root_height(q)), float(kin.com_x(q)), float(kin.torso_pitch(q)), qdot, h_ref)
+    rates = np.asarray(qdot, dtype=float).tolist()
+    return _cost(float(kin.root_height(q)), float(kin.com_x(q)), float(kin.torso_pitch(q)), rates, h_ref)
 
 
 def next_setpoint(q: FloatArray, qdot: FloatArray, h_ref: float, config: TaskConfig) -> float:
@@ -134,25 +135,26 @@ def is_failure(q: FloatArray, qdot: FloatArray, config: TaskConfig) -> bool:
     """A fall, a joint rate beyond ``failure_rate``, the root below the ground, or a non-finite state."""
     if not (np.all(np.isfinite(q)) and np.all(np.isfinite(qdot))):
         return True
-    return _failure(qdot, float(kin.root_height(q)), float(kin.torso_pitch(q)), config)
+    rates = np.asarray(qdot, dtype=float).tolist()
+    return _failure(rates, float(kin.root_height(q)), float(kin.torso_pitch(q)), config)
 
 
 def constraint_violation(q: FloatArray) -> bool:
     """Ankle, knee or hip outside its NMPC bounds, or CoM x outside [heel, tip] (the arm is not checked)."""
     q = np.asarray(q, dtype=float)
-    return _violation(q, float(kin.com_x(q)))
+    return _violation(q.tolist(), float(kin.com_x(q)))
 
 
-# The rules on the kinematic terms (h, x_c, pitch, zdot); the functions above and ``SquatTask.step``
-# differ only in how they evaluate the terms (numpy, or one compiled call per step).
+# The rules on the kinematic terms (h, x_c, pitch, zdot), in plain floats: the functions above and
+# ``SquatTask.step`` differ only in how they evaluate the terms (numpy, or one compiled call a step).
 
 
-def _cost(h: float, xc: float, pitch: float, qdot: FloatArray, h_ref: float) -> float:
+def _cost(h: float, xc: float, pitch: float, rates: list[float], h_ref: float) -> float:
     terms = (
         (HEIGHT_WEIGHT * (h - h_ref)) ** 2
         + (COM_WEIGHT * (xc - params.X_SC)) ** 2
         + (PITCH_WEIGHT * (pitch - params.PITCH_REF)) ** 2
-        + float(np.sum((RATE_WEIGHT * np.asarray(qdot, dtype=float)) ** 2))
+        + sum((RATE_WEIGHT * r) ** 2 for r in rates)
     )
     return COST_SCALE * terms
 
@@ -169,15 +171,16 @@ def _fall(pitch: float, config: TaskConfig) -> bool:
     return abs(pitch) > config.fall_pitch
 
 
-def _failure(qdot: FloatArray, h: float, pitch: float, config: TaskConfig) -> bool:
-    return _fall(pitch, config) or bool(np.any(np.abs(qdot) > config.failure_rate)) or h < 0.0
+def _failure(rates: list[float], h: float, pitch: float, config: TaskConfig) -> bool:
+    return _fall(pitch, config) or max(map(abs, rates)) > config.failure_rate or h < 0.0
 
 
-_JOINTS = slice(0, 3)
+_BOUNDED = tuple(zip(params.Q_LOWER[:3].tolist(), params.Q_UPPER[:3].tolist(), strict=True))
+"""(lower, upper) of ankle, knee and hip, rad; the arm is not checked."""
 
 
-def _violation(q: FloatArray, xc: float) -> bool:
-    outside = bool(np.any(q[_JOINTS] < params.Q_LOWER[_JOINTS]) or np.any(q[_JOINTS] > params.Q_UPPER[_JOINTS]))
+def _violation(q: list[float], xc: float) -> bool:
+    outside = any(not lo <= value <= hi for value, (lo, hi) in zip(q, _BOUNDED, strict=False))
     return outside or not (kin.heel_x() <= xc <= kin.tip_x())
 
 
@@ -252,16 +255,16 @@ class SquatTask:
             raise RuntimeError("SquatTask.step after a failure: call start() for a new episode")
         q, qdot = obs_next.q, obs_next.qdot
         config = self.config
-        finite = bool(np.all(np.isfinite(q)) and np.all(np.isfinite(qdot)))
-        if finite:
+        angles, rates = q.tolist(), qdot.tolist()
+        if all(map(math.isfinite, angles)) and all(map(math.isfinite, rates)):
             h, xc, pitch, zdot = _compiled_terms()(np.concatenate((q, qdot)))[0].tolist()
-            failed = _failure(qdot, h, pitch, config)
+            failed = _failure(rates, h, pitch, config)
             fell = _fall(pitch, config)
-            step_cost = _cost(h, xc, pitch, qdot, self.h_ref)
-            violation = _violation(q, xc)
+            step_cost = _cost(h, xc, pitch, rates, self.h_ref)
+            violation = _violation(angles, xc)
             h_next = self.h_ref if failed else _setpoint(h, zdot, self.h_ref, config)
         else:
-            q_finite = bool(np.all(np.isfinite(q)))
+            q_finite = all(map(math.isfinite, angles))
             failed, h_next = True, self.h_ref
             fell = q_finite and is_fall(q, config)
             violation = q_finite and constraint_violation(q)

@@ -11,11 +11,13 @@ from pathlib import Path
 
 from mpmlctl.bench import BenchContext, Figure, benchmark
 from mpmlctl.lockstep import run_alone
-from mpmlctl.profiles import load_profile
+from mpmlctl.profiles import Profile, load_profile
 from mpmlctl.runs import RunFolder
-from mpmlctl.training import Trainer, build_loop
+from mpmlctl.training import Trainer, build_loop, train_together
 
 PROFILE = "sim-mpml"
+BATCH = 10
+"""Runs in the batch figures."""
 
 
 def _mpmlctl(*args: str) -> float:
@@ -26,30 +28,77 @@ def _mpmlctl(*args: str) -> float:
     return time.perf_counter() - start
 
 
-@benchmark("train")
-def bench_train(ctx: BenchContext) -> list[Figure]:
-    """sim-mpml end to end: NMPC, PyBullet with friction, ideal prediction, learner update, logging."""
-    profile = load_profile(PROFILE)
-    loop = build_loop(profile)
-    with tempfile.TemporaryDirectory() as tmp:
-        run = RunFolder.create(Path(tmp) / "run", profile.to_toml(), {"profile": PROFILE, "seed": 0})
-        trainer = Trainer(profile, loop, run, seed=0, total_steps=10**9)
-        samples = []
-        for _ in range(ctx.repeats(20)):
-            start = time.perf_counter()
-            steps = run_alone(trainer.learning_episode()).steps
-            trainer.save(trainer.checkpoint())
-            samples.append((time.perf_counter() - start) / steps)
-    loop.plant.close()
-    figures = [Figure.rate(f"train.{PROFILE}.steps_per_s", samples, per_call=1.0)]
+def _trainer(profile: Profile, folder: Path, seed: int, total_steps: int) -> Trainer:
+    run = RunFolder.create(folder / f"s{seed}", profile.to_toml(), {"profile": profile.name, "seed": seed})
+    return Trainer(profile, build_loop(profile), run, seed=seed, total_steps=total_steps)
 
-    steps = 3000 if ctx.quick else 30000
+
+def _single_rate(ctx: BenchContext, name: str) -> Figure:
+    """Steps/s of one run, per learning episode including its checkpoint write (median over episodes)."""
+    profile = load_profile(name)
+    with tempfile.TemporaryDirectory() as tmp:
+        trainer = _trainer(profile, Path(tmp), 0, 10**9)
+        samples = []
+        try:
+            for _ in range(ctx.repeats(20)):
+                start = time.perf_counter()
+                steps = run_alone(trainer.learning_episode()).steps
+                trainer.save(trainer.checkpoint())
+                samples.append((time.perf_counter() - start) / steps)
+        finally:
+            trainer.loop.plant.close()
+    return Figure.rate(f"train.{name}.steps_per_s", samples, per_call=1.0)
+
+
+def _cpu_seconds() -> float:
+    usage = resource.getrusage(resource.RUSAGE_SELF)
+    return usage.ru_utime + usage.ru_stime
+
+
+def _batch_rate(ctx: BenchContext, name: str, runs: int = BATCH) -> Figure:
+    """Steps per CPU-second of ``runs`` seeds trained in lock step from scratch (median over repetitions).
+
+    Dividing by the process's CPU time, not the wall time, gives the rate per core whatever the number of
+    cores the process used (BLAS threads included).
+    """
+    profile = load_profile(name)
+    steps = 300 if ctx.quick else 1500
+    samples = []
+    for _ in range(ctx.repeats(7)):
+        with tempfile.TemporaryDirectory() as tmp:
+            trainers = [_trainer(profile, Path(tmp), seed, steps) for seed in range(runs)]
+            try:
+                start = _cpu_seconds()
+                results = train_together(trainers, [None] * runs)
+                samples.append((_cpu_seconds() - start) / (runs * steps))
+            finally:
+                for trainer in trainers:
+                    trainer.loop.plant.close()
+        failed = [r for r in results if isinstance(r, Exception)]
+        if failed:
+            raise RuntimeError(f"bench: a run of the {name} batch failed: {failed[0]}")
+    return Figure.rate(f"train.batch.{name}.steps_per_s_per_core", samples, per_call=1.0, unit="steps/s/core")
+
+
+def _peak_rss_mb(*args: str) -> float:
     with tempfile.TemporaryDirectory() as tmp:
         before = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
-        _mpmlctl("train", "--profile", PROFILE, "--steps", str(steps), "--out", tmp)
+        _mpmlctl(*args, "--out", tmp)
         peak_kb = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
-    peak = max(peak_kb, before) / 1024.0
+    return max(peak_kb, before) / 1024.0
+
+
+@benchmark("train")
+def bench_train(ctx: BenchContext) -> list[Figure]:
+    """End to end: NMPC, plant, ideal prediction, learner act and update, logging and checkpoints."""
+    figures = [_single_rate(ctx, name) for name in (PROFILE, "coulomb-mpml")]
+    figures += [_batch_rate(ctx, name) for name in (PROFILE, "coulomb-mpml")]
+    steps = 3000 if ctx.quick else 30000
+    peak = _peak_rss_mb("train", "--profile", PROFILE, "--steps", str(steps))
     figures.append(Figure("train.peak_rss_mb", peak, f"MB ({steps} steps)", (peak,)))
+    batch_steps = 300 if ctx.quick else 3000
+    peak = _peak_rss_mb("train", "--profile", "coulomb-mpml", "--seeds", f"0-{BATCH - 1}", "--steps", str(batch_steps))
+    figures.append(Figure("train.batch.peak_rss_mb", peak, f"MB ({BATCH} runs x {batch_steps} steps)", (peak,)))
     return figures
 
 
