@@ -174,3 +174,26 @@ def test_an_error_in_one_run_is_its_result_only() -> None:
 
     results = drive([twice(Doubler(2.0), 1.0), broken()])
     assert results[0] == 4.0 and isinstance(results[1], ValueError)
+
+
+def test_ctrl_c_checkpoints_every_run_of_a_batch_and_one_command_resumes_them(
+    runner: CliRunner, nmpc_profile: Path, tmp_path: Path
+) -> None:
+    args = ["train", "--profile", str(nmpc_profile), "--steps", "400", "--seeds", "0-1"]
+    assert runner.invoke(app, [*args, "--out", str(tmp_path / "ref")]).exit_code == 0
+    out = tmp_path / "interrupted"
+    cmd = [sys.executable, "-m", "mpmlctl", *args, "--out", str(out)]
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and proc.poll() is None and not any(out.rglob("checkpoints/0*/meta.json")):
+        time.sleep(0.005)
+    proc.send_signal(signal.SIGINT)
+    _, stderr = proc.communicate(timeout=60)
+    assert proc.returncode == 130, stderr
+    hint = stderr.split("Resume with: ", 1)[1].split()
+    runs = sorted((out / nmpc_profile.stem).iterdir())
+    assert hint[:2] == ["mpmlctl", "train"] and hint[2:] == [a for run in runs for a in ("--resume", str(run))]
+    assert all((run / "checkpoints").iterdir() for run in runs)
+    assert runner.invoke(app, hint[1:]).exit_code == 0
+    for run, reference in zip(runs, sorted((tmp_path / "ref" / nmpc_profile.stem).iterdir()), strict=True):
+        assert_same(run, reference)
