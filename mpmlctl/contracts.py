@@ -59,9 +59,13 @@ class Transition:
     cost: float
     """The task cost L evaluated at ``next_obs`` with ``h_ref``."""
     mismatch: float
-    """||q_plant(t+1) - q_ideal(t+1)||_2 over the four angles, rad."""
+    """||next_obs.q - q_ideal||_2 over the four angles, rad."""
     failed: bool
     """A fall or another failure: the transition is absorbing."""
+    q_ideal: FloatArray | None = None
+    """The idealized model's one-step prediction of the four angles at t+1 under ``u_nominal`` alone, rad,
+    shape (4,): ``next_obs.q - q_ideal`` is the per-joint mismatch, and ``mismatch`` its 2-norm. None
+    where nobody computed it (a Transition built by hand); the core's episode loop always fills it."""
 
 
 @runtime_checkable

@@ -17,7 +17,8 @@ import tomli_w
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from mpmlctl.errors import ConfigError
-from mpmlctl.registry import Group, load_plugin
+from mpmlctl.plugin_errors import plugin_call
+from mpmlctl.registry import KIND, Group, load_plugin
 from mpmlctl.task import TaskConfig
 
 BUILTIN_DIR = Path(__file__).resolve().parent.parent / "profiles"
@@ -46,7 +47,9 @@ class PluginSection(BaseModel):
     config: BaseModel = Field(description="The plugin's own Config, validated.")
 
     def build(self, group: Group) -> Any:
-        return load_plugin(group, self.plugin)(self.config)
+        cls = load_plugin(group, self.plugin)
+        with plugin_call(KIND[group], self.plugin, "__init__"):
+            return cls(self.config)
 
 
 class Profile(BaseModel):

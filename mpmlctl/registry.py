@@ -8,19 +8,25 @@ from __future__ import annotations
 
 import difflib
 import inspect
+from collections.abc import Iterator
 from dataclasses import dataclass
 from importlib.metadata import EntryPoint, entry_points
-from typing import Any, Literal, get_args
+from typing import TYPE_CHECKING, Any, Literal, get_args
 
 from pydantic import BaseModel
 
 from mpmlctl.contracts import Controller, Learner, Plant
 from mpmlctl.errors import PluginError
 
+if TYPE_CHECKING:
+    from mpmlctl.profiles import PluginSection, Profile
+
 Group = Literal["plants", "controllers", "learners"]
+Kind = Literal["plant", "controller", "learner"]
 GROUPS: tuple[Group, ...] = get_args(Group)
 PROTOCOLS: dict[Group, type] = {"plants": Plant, "controllers": Controller, "learners": Learner}
-KIND: dict[Group, str] = {"plants": "plant", "controllers": "controller", "learners": "learner"}
+KIND: dict[Group, Kind] = {"plants": "plant", "controllers": "controller", "learners": "learner"}
+GROUP: dict[Kind, Group] = {kind: group for group, kind in KIND.items()}
 
 
 def entry_point_group(group: Group) -> str:
@@ -46,6 +52,41 @@ def available(group: Group) -> dict[str, EntryPoint]:
     return {ep.name: ep for ep in entry_points(group=entry_point_group(group))}
 
 
+def _models(annotation: object) -> Iterator[type[BaseModel]]:
+    """The pydantic model classes inside a field annotation (through Optional, unions, Annotated, lists)."""
+    if inspect.isclass(annotation) and issubclass(annotation, BaseModel):
+        yield annotation
+    for arg in get_args(annotation):
+        yield from _models(arg)
+
+
+def config_problems(config: type[BaseModel]) -> list[str]:
+    """Models in ``config`` (itself and nested ones) that are not frozen with extra="forbid".
+
+    The core refuses such a plugin rather than patching its Config: without ``extra="forbid"`` pydantic
+    silently drops a misspelled profile key, and without ``frozen`` a plugin could change its settings
+    after they were validated and recorded in the run.
+    """
+    problems, seen, todo = [], set(), [config]
+    while todo:
+        model = todo.pop()
+        if model in seen:
+            continue
+        seen.add(model)
+        settings = model.model_config
+        lacking = [
+            f"{key}={value!r}" for key, value in (("frozen", True), ("extra", "forbid")) if settings.get(key) != value
+        ]
+        if lacking:
+            problems.append(
+                f"its config model {model.__name__} must set model_config = ConfigDict(frozen=True, extra='forbid')"
+                f" (lacks {', '.join(lacking)}), or a misspelled profile key would be silently ignored"
+            )
+        for field in model.model_fields.values():
+            todo.extend(_models(field.annotation))
+    return problems
+
+
 def protocol_problems(cls: object, group: Group) -> list[str]:
     """What keeps ``cls`` from meeting the protocol of ``group`` (empty when it conforms)."""
     if not inspect.isclass(cls):
@@ -54,6 +95,8 @@ def protocol_problems(cls: object, group: Group) -> list[str]:
     config = getattr(cls, "Config", None)
     if not (inspect.isclass(config) and issubclass(config, BaseModel)):
         problems.append("has no 'Config' pydantic model class attribute")
+    else:
+        problems.extend(config_problems(config))
     protocol = PROTOCOLS[group]
     for name, member in vars(protocol).items():
         if name.startswith("_") or name == "Config":
@@ -68,9 +111,34 @@ def _describe(ep: EntryPoint) -> tuple[str, str]:
     return (dist.name, dist.version) if dist is not None else ("?", "?")
 
 
+def _identity(ep: EntryPoint, group: Group) -> str:
+    dist, version = _describe(ep)
+    return f"{KIND[group]} plugin '{ep.name}' (entry point {ep.value}, distribution {dist} {version})"
+
+
+def identity(kind: Kind, name: str) -> str:
+    """One line saying which plugin this is: kind, name, entry point, distribution and its version."""
+    ep = available(GROUP[kind]).get(name)
+    return _identity(ep, GROUP[kind]) if ep is not None else f"{kind} plugin '{name}' (not registered)"
+
+
+def plugin_versions(profile: Profile) -> dict[str, str]:
+    """Distribution -> version of every distribution providing one of ``profile``'s plugins (for run.json)."""
+    versions = {}
+    sections: dict[Group, PluginSection | None] = {
+        "plants": profile.plant,
+        "controllers": profile.controller,
+        "learners": profile.learner,
+    }
+    for group, section in sections.items():
+        ep = available(group).get(section.plugin) if section is not None else None
+        if ep is not None and ep.dist is not None:
+            versions[ep.dist.name] = ep.dist.version
+    return versions
+
+
 def _load(ep: EntryPoint, group: Group) -> type[Any]:
-    dist, _ = _describe(ep)
-    where = f"{KIND[group]} plugin '{ep.name}' (entry point {ep.value}, distribution {dist})"
+    where = _identity(ep, group)
     try:
         cls = ep.load()
     except Exception as exc:  # a broken third-party module may raise anything
