@@ -10,6 +10,7 @@ exactly the same outputs as the original.
 from __future__ import annotations
 
 import copy
+import difflib
 from collections.abc import Callable
 from typing import Any
 
@@ -17,10 +18,10 @@ import numpy as np
 from pydantic import BaseModel
 
 from mpmlctl.contracts import FloatArray, Observation, State, Transition
-from mpmlctl.errors import ActionError
+from mpmlctl.errors import ActionError, PluginError
 from mpmlctl.leo import params
 from mpmlctl.plugin_errors import joint_vector_problem
-from mpmlctl.registry import Group, protocol_problems
+from mpmlctl.registry import GROUPS, KIND, Group, available, identity, load_plugin, protocol_problems
 
 N = params.N_JOINTS
 DT = params.CONTROL_PERIOD
@@ -245,3 +246,29 @@ CHECKS: dict[Group, Callable[[type[Any]], None]] = {
     "learners": check_learner,
 }
 """The check of each plugin group."""
+
+
+def check_installed(name: str) -> list[str]:
+    """Run the check of every group holding a plugin called ``name``; the identities of those that passed.
+
+    What fails is a PluginError naming the plugin (entry point, distribution) and what was wrong.
+    """
+    groups = [group for group in GROUPS if name in available(group)]
+    if not groups:
+        known = sorted({n for group in GROUPS for n in available(group)})
+        close = difflib.get_close_matches(name, known, n=1)
+        hint = f"did you mean '{close[0]}'? " if close else ""
+        raise PluginError(f"no plugin named '{name}'; {hint}known: {', '.join(known)} (see 'mpmlctl plugins')")
+    passed = []
+    for group in groups:
+        who = identity(KIND[group], name)
+        cls = load_plugin(group, name)
+        try:
+            CHECKS[group](cls)
+        except AssertionError as exc:
+            raise PluginError(f"{who} fails the conformance check: {exc}") from exc
+        except Exception as exc:  # whatever the plugin's code raised stops the check
+            detail = " ".join(str(exc).split())
+            raise PluginError(f"{who} raised {type(exc).__name__} during the conformance check: {detail}") from exc
+        passed.append(who)
+    return passed

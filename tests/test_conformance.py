@@ -13,7 +13,7 @@ from pydantic import BaseModel, ConfigDict
 from mpmlctl.conformance import CHECKS, check_controller, check_learner, check_plant
 from mpmlctl.contracts import FloatArray, Observation, State, Transition
 from mpmlctl.leo import params
-from mpmlctl.registry import GROUPS, available, load_plugin
+from mpmlctl.registry import GROUPS, Group, available, load_plugin
 
 NEEDS_HARDWARE = {("plants", "dynamixel")}
 """Checked against the servo-bus emulator in tests/plugins/plants/dynamixel instead."""
@@ -22,8 +22,8 @@ PLUGINS = [(g, n) for g in GROUPS for n in sorted(available(g)) if (g, n) not in
 
 
 @pytest.mark.parametrize(("group", "name"), PLUGINS, ids=[f"{g}:{n}" for g, n in PLUGINS])
-def test_registered_plugin_conforms(group: str, name: str) -> None:
-    CHECKS[group](load_plugin(group, name))  # type: ignore[index]
+def test_registered_plugin_conforms(group: Group, name: str) -> None:
+    CHECKS[group](load_plugin(group, name))
 
 
 class NoSettings(BaseModel):

@@ -6,6 +6,7 @@ import typer
 from rich.table import Table
 
 from mpmlctl.cli.app import JSON_OPTION, SET_OPTION, app, command, console, print_json
+from mpmlctl.conformance import check_installed
 from mpmlctl.errors import PluginError
 from mpmlctl.profiles import known_profiles, load_profile, read_toml
 from mpmlctl.registry import statuses
@@ -60,9 +61,19 @@ def show_command(profile: str, overrides: list[str] = SET_OPTION, json_out: bool
 @command
 def plugins_command(
     strict: bool = typer.Option(False, "--strict", help="Exit with code 2 if any plugin is broken."),
+    check: str | None = typer.Option(
+        None, "--check", metavar="NAME", help="Run the conformance checks (mpmlctl.conformance) on plugin NAME."
+    ),
     json_out: bool = JSON_OPTION,
 ) -> None:
     """List the registered plugins: group, name, distribution, version, status."""
+    if check is not None:
+        passed = check_installed(check)
+        if json_out:
+            print_json([{"plugin": who, "check": "passed"} for who in passed])
+        for who in [] if json_out else passed:
+            console.print(f"{who}: passes the conformance checks", markup=False, highlight=False)
+        return
     rows = statuses()
     if json_out:
         print_json(

@@ -3,15 +3,19 @@
 from __future__ import annotations
 
 import json
+import sys
+import types
 from collections.abc import Callable
-from importlib.metadata import EntryPoint
+from importlib.metadata import EntryPoint, entry_points
 from pathlib import Path
 
 import pytest
+from mpmlctl_plugins.learners.dpg import DpgLearner
 from typer.testing import CliRunner
 
 from mpmlctl import registry
 from mpmlctl.cli import app
+from mpmlctl.contracts import State
 
 WriteProfile = Callable[[str, str], Path]
 IDEAL = '[plant]\nplugin = "ideal"\n'
@@ -137,3 +141,45 @@ def test_broken_plugin_does_not_hide_the_others(runner: CliRunner) -> None:
     assert rows["ideal"]["status"] == "ok"
     strict = runner.invoke(app, ["plugins", "--strict"])
     assert strict.exit_code == 2
+
+
+class ResumeBreakingLearner(DpgLearner):
+    """Ignores its checkpoint: a resumed run would start from scratch."""
+
+    def restore(self, state: State) -> None:
+        pass
+
+
+@pytest.fixture
+def forgetful_plugin(monkeypatch: pytest.MonkeyPatch) -> None:
+    module = types.ModuleType("fake_forgetful_plugin")
+    module.ResumeBreakingLearner = ResumeBreakingLearner  # type: ignore[attr-defined]
+    monkeypatch.setitem(sys.modules, module.__name__, module)
+
+    def fake(group: str) -> list[EntryPoint]:
+        extra = EntryPoint("forgetful", "fake_forgetful_plugin:ResumeBreakingLearner", group)
+        return [*entry_points(group=group), extra] if group == "mpmlctl.learners" else list(entry_points(group=group))
+
+    monkeypatch.setattr(registry, "entry_points", fake)
+
+
+def test_plugins_check_passes_a_conforming_plugin(runner: CliRunner) -> None:
+    result = runner.invoke(app, ["plugins", "--check", "dpg"])
+    assert result.exit_code == 0, result.output
+    assert "learner plugin 'dpg' (entry point mpmlctl_plugins.learners.dpg:DpgLearner" in result.stdout
+    assert "passes the conformance checks" in result.stdout
+
+
+@pytest.mark.usefixtures("forgetful_plugin")
+def test_plugins_check_fails_a_plugin_that_breaks_a_resume(runner: CliRunner) -> None:
+    fails_with(
+        runner,
+        ["plugins", "--check", "forgetful"],
+        "learner plugin 'forgetful' (entry point fake_forgetful_plugin:ResumeBreakingLearner",
+        "fails the conformance check",
+        "a fresh instance restored from snapshot() diverges",
+    )
+
+
+def test_plugins_check_of_an_unknown_name(runner: CliRunner) -> None:
+    fails_with(runner, ["plugins", "--check", "mmpl"], "no plugin named 'mmpl'", "did you mean 'mpml'")
