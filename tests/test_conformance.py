@@ -7,11 +7,12 @@ from typing import Any, ClassVar
 
 import numpy as np
 import pytest
+from fake_plugins import MomentumLearner, NoSettings
 from mpmlctl_plugins.plants.ideal import IdealPlant, IdealPlantConfig
-from pydantic import BaseModel, ConfigDict
+from pydantic import BaseModel
 
 from mpmlctl.conformance import CHECKS, check_controller, check_learner, check_plant
-from mpmlctl.contracts import FloatArray, Observation, State, Transition
+from mpmlctl.contracts import FloatArray, Observation, State
 from mpmlctl.leo import params
 from mpmlctl.registry import GROUPS, Group, available, load_plugin
 
@@ -24,36 +25,6 @@ PLUGINS = [(g, n) for g in GROUPS for n in sorted(available(g)) if (g, n) not in
 @pytest.mark.parametrize(("group", "name"), PLUGINS, ids=[f"{g}:{n}" for g, n in PLUGINS])
 def test_registered_plugin_conforms(group: Group, name: str) -> None:
     CHECKS[group](load_plugin(group, name))
-
-
-class NoSettings(BaseModel):
-    model_config = ConfigDict(frozen=True, extra="forbid")
-
-
-class MomentumLearner:
-    """Acts with a bias that each update moves through a momentum term: a learner with two state arrays."""
-
-    Config: ClassVar[type[BaseModel]] = NoSettings
-    needs_controller = False
-
-    def __init__(self, config: NoSettings) -> None:
-        self.bias, self.momentum = np.zeros(4), np.zeros(4)
-
-    def reset(self) -> None:
-        pass
-
-    def act(self, obs: Observation, h_ref: float, u_nominal: FloatArray, rng: np.random.Generator | None) -> Any:
-        return self.bias.copy() if rng is None else self.bias + rng.normal(0.0, 0.1, 4)
-
-    def update(self, transition: Transition) -> None:
-        self.momentum = 0.9 * self.momentum + transition.cost * transition.action
-        self.bias = self.bias + 0.01 * self.momentum
-
-    def snapshot(self) -> State:
-        return {"bias": self.bias.copy(), "momentum": self.momentum.copy()}
-
-    def restore(self, state: State) -> None:
-        self.bias, self.momentum = state["bias"].copy(), state["momentum"].copy()
 
 
 class ForgetfulLearner(MomentumLearner):

@@ -169,7 +169,11 @@ def export_command(
     try:
         learner = loop.learner
         if learner is None or not hasattr(learner, "policy_arrays"):
-            raise RunError(f"learner plugin '{profile.learner.plugin}' cannot export a policy")
+            raise RunError(
+                f"learner plugin '{profile.learner.plugin}' cannot export a policy: its class has no"
+                " policy_arrays(); add policy_arrays() -> dict[str, numpy.ndarray] (the greedy policy as named"
+                " arrays) and load_policy(arrays) to it (see docs/export.md)"
+            )
         learner.restore(state)
         size = write_policy(output, profile, learner.policy_arrays(), str(run))
     finally:
