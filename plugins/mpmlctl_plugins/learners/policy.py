@@ -33,6 +33,8 @@ POLICY_KEYS = (
     "format", "tile_widths", "tile_offsets", "hash_multipliers", "key_mask", "keys", "tile_coords",
     "actor_weights", "action_limit", "use_temperature", "ambient_temperature",
 )  # fmt: skip
+TILE_CODING_KEYS = ("tile_widths", "tile_offsets", "hash_multipliers", "key_mask", "tile_coords")
+"""A policy file with none of these was exported by a learner that is not tile-coded (a third-party plugin)."""
 
 
 def _find_sorted(keys: npt.NDArray[np.uint64], coords: npt.NDArray[np.int32], key_mask: np.uint64,
@@ -58,6 +60,11 @@ class GreedyPolicy:
 
     def __init__(self, arrays: Mapping[str, npt.NDArray[np.generic]]) -> None:
         missing = [key for key in POLICY_KEYS if key not in arrays]
+        if set(TILE_CODING_KEYS) <= set(missing):
+            raise ValueError(
+                "this policy is not tile-coded; load it with its plugin (the learner named in the file's meta,"
+                " for example with 'mpmlctl eval FILE')"
+            )
         if missing:
             raise ValueError(f"policy arrays lack {missing}; they were not written by policy_arrays()")
         if int(arrays["format"]) != POLICY_FORMAT:
