@@ -10,7 +10,7 @@ lock-step training can make them for many runs at once; ``Loop.episode`` runs it
 
 from __future__ import annotations
 
-from collections.abc import Callable, Generator
+from collections.abc import Callable, Generator, Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -21,6 +21,8 @@ from mpmlctl.errors import ActionError
 from mpmlctl.leo import params
 from mpmlctl.leo.kinematics import root_height
 from mpmlctl.lockstep import Call, Steps, run_alone
+from mpmlctl.plugin_errors import PluginCall, checked_action, plugin_call
+from mpmlctl.registry import Kind
 from mpmlctl.task import SquatTask, StepOutcome
 
 JOINTS, N_JOINTS = params.JOINTS, params.N_JOINTS
@@ -75,24 +77,39 @@ class EpisodeResult:
 
 @dataclass
 class Loop:
-    """The closed loop's components. ``controller`` or ``learner`` may be absent."""
+    """The closed loop's components. ``controller`` or ``learner`` may be absent.
+
+    ``names`` gives each component's plugin name by kind ("plant", "controller", "learner"): an error
+    raised inside a plugin, or an action that is not finite and of shape (4,), is reported naming it.
+    """
 
     plant: Plant
     task: SquatTask
     predict: Predictor
     controller: Controller | None = None
     learner: Learner | None = None
+    names: Mapping[Kind, str] = field(default_factory=dict)
+
+    def guard(self, kind: Kind, method: str) -> PluginCall:
+        return plugin_call(kind, self.names.get(kind, "?"), method)
 
     def nominal(self, obs: Observation, h_ref: float) -> Generator[Call, Any, FloatArray]:
         if self.controller is None:
             return np.zeros(N_JOINTS)
-        u: FloatArray = yield Call(self.controller, "act", (obs, h_ref))
-        return u
+        u = yield Call(self.controller, "act", (obs, h_ref), self.guard("controller", "act"))
+        return checked_action("controller", self.names.get("controller", "?"), "act", u)
 
     def learned(self, obs: Observation, h_ref: float, u_nom: FloatArray, rng: np.random.Generator | None) -> FloatArray:
         if self.learner is None:
             return np.zeros(N_JOINTS)
-        return self.learner.act(obs, h_ref, u_nom, rng)
+        with self.guard("learner", "act"):
+            a = self.learner.act(obs, h_ref, u_nom, rng)
+        return checked_action("learner", self.names.get("learner", "?"), "act", a)
+
+    def update(self, transition: Transition) -> None:
+        if self.learner is not None:
+            with self.guard("learner", "update"):
+                self.learner.update(transition)
 
     def episode(
         self,
@@ -122,11 +139,14 @@ class Loop:
         task, plant = self.task, self.plant
         q0, h_ref = task.start(start)
         pose = 0 if h_ref == task.config.h_high else 1
-        obs = plant.reset(q0)
+        with self.guard("plant", "reset"):
+            obs = plant.reset(q0)
         if self.controller is not None:
-            self.controller.reset(obs, h_ref)
+            with self.guard("controller", "reset"):
+                self.controller.reset(obs, h_ref)
         if self.learner is not None:
-            self.learner.reset()
+            with self.guard("learner", "reset"):
+                self.learner.reset()
         u_nom = yield from self.nominal(obs, h_ref)
         a = self.learned(obs, h_ref, u_nom, rng)
 
@@ -137,9 +157,9 @@ class Loop:
             u = np.clip(u_nom + a, -params.VOLTAGE_LIMIT, params.VOLTAGE_LIMIT)
             if not np.all(np.isfinite(u)):
                 raise ActionError(f"non-finite action at step {k}: nominal {u_nom}, learned {a}")
-            next_obs: Observation = yield Call(plant, "step", (u,))
-            if learn and pending is not None and self.learner is not None:
-                self.learner.update(pending)  # after the command has left: never delays it
+            next_obs: Observation = yield Call(plant, "step", (u,), self.guard("plant", "step"))
+            if learn and pending is not None:
+                self.update(pending)  # after the command has left: never delays it
             outcome = task.step(next_obs)
             q_ideal = self.predict(obs.x, u_nom)[:N_JOINTS]
             mismatch = float(np.linalg.norm(next_obs.q - q_ideal))
@@ -152,13 +172,13 @@ class Loop:
             next_u_nom = np.zeros(N_JOINTS) if outcome.failed else (yield from self.nominal(next_obs, next_h_ref))
             next_a = np.zeros(N_JOINTS) if outcome.failed else self.learned(next_obs, next_h_ref, next_u_nom, rng)
             pending = Transition(
-                obs, h_ref, a, u_nom, next_obs, next_h_ref, next_a, outcome.cost, mismatch, outcome.failed
+                obs, h_ref, a, u_nom, next_obs, next_h_ref, next_a, outcome.cost, mismatch, outcome.failed, q_ideal
             )
             obs, h_ref, u_nom, a = next_obs, next_h_ref, next_u_nom, next_a
             if last:
                 break
-        if learn and pending is not None and self.learner is not None:
-            self.learner.update(pending)
+        if learn and pending is not None:
+            self.update(pending)
         return result
 
     def _account(self, result: EpisodeResult, k: int, obs: Observation, outcome: StepOutcome, mismatch: float) -> None:

@@ -13,19 +13,22 @@ a round cannot change a run's result.
 from __future__ import annotations
 
 from collections.abc import Generator, Sequence
+from contextlib import AbstractContextManager, nullcontext
 from dataclasses import dataclass
 from typing import Any, TypeVar
 
 T = TypeVar("T")
+_UNGUARDED: AbstractContextManager[None] = nullcontext()
 
 
 @dataclass(frozen=True, slots=True)
 class Call:
-    """``target.method(*args)``, to be made by the driver."""
+    """``target.method(*args)``, to be made by the driver inside ``guard`` (which names the plugin on errors)."""
 
     target: Any
     method: str
     args: tuple[Any, ...]
+    guard: AbstractContextManager[None] = _UNGUARDED
 
 
 Steps = Generator[Call, Any, T]
@@ -36,10 +39,11 @@ def _execute(calls: Sequence[Call]) -> list[Any]:
     """Make calls of one class and method: one batch call if the class offers it."""
     first = calls[0]
     batch = getattr(type(first.target), f"{first.method}_batch", None)
-    if batch is not None:
-        columns = list(zip(*(c.args for c in calls), strict=True))
-        return list(batch([c.target for c in calls], *columns))
-    return [getattr(c.target, c.method)(*c.args) for c in calls]
+    with first.guard:
+        if batch is not None:
+            columns = list(zip(*(c.args for c in calls), strict=True))
+            return list(batch([c.target for c in calls], *columns))
+        return [getattr(c.target, c.method)(*c.args) for c in calls]
 
 
 def drive(runs: Sequence[Steps[T]]) -> list[T | Exception]:

@@ -23,6 +23,7 @@ from mpmlctl.errors import ConfigError, RunError
 from mpmlctl.leo.dynamics import one_step
 from mpmlctl.lockstep import Steps, drive
 from mpmlctl.profiles import Profile
+from mpmlctl.registry import Kind
 from mpmlctl.runs import Checkpoint, RunFolder
 from mpmlctl.task import SquatTask
 
@@ -63,17 +64,23 @@ EPISODE_COLUMNS = [
 def build_loop(profile: Profile) -> Loop:
     """Instantiate the profile's plugins around the squatting task and the idealized one-step model."""
     plant = profile.plant.build("plants")
-    controller = profile.controller.build("controllers") if profile.controller else None
-    learner = profile.learner.build("learners") if profile.learner else None
-    if learner is not None and learner.needs_controller and controller is None:
-        plant.close()
-        raise ConfigError(
-            f"{profile.source}: learner '{profile.learner.plugin if profile.learner else ''}' needs a nominal"
-            ' controller; add a [controller] section, for example plugin = "nmpc"'
-        )
-    return Loop(
-        plant=plant, task=SquatTask(profile.task), predict=one_step(None), controller=controller, learner=learner
-    )
+    try:
+        controller = profile.controller.build("controllers") if profile.controller else None
+        learner = profile.learner.build("learners") if profile.learner else None
+        if learner is not None and learner.needs_controller and controller is None:
+            raise ConfigError(
+                f"{profile.source}: learner '{profile.learner.plugin if profile.learner else ''}' needs a nominal"
+                ' controller; add a [controller] section, for example plugin = "nmpc"'
+            )
+    except BaseException:
+        plant.close()  # on hardware: torque off before the error is reported
+        raise
+    names: dict[Kind, str] = {"plant": profile.plant.plugin}
+    if profile.controller is not None:
+        names["controller"] = profile.controller.plugin
+    if profile.learner is not None:
+        names["learner"] = profile.learner.plugin
+    return Loop(plant, SquatTask(profile.task), one_step(None), controller, learner, names)
 
 
 def metric_row(step: int, episode: int, result: EpisodeResult) -> dict[str, Any]:

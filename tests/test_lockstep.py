@@ -197,3 +197,17 @@ def test_ctrl_c_checkpoints_every_run_of_a_batch_and_one_command_resumes_them(
     assert runner.invoke(app, hint[1:]).exit_code == 0
     for run, reference in zip(runs, sorted((tmp_path / "ref" / nmpc_profile.stem).iterdir()), strict=True):
         assert_same(run, reference)
+
+
+def test_run_json_records_the_distributions_of_the_profiles_plugins(
+    runner: CliRunner, fast_profile: Path, tmp_path: Path
+) -> None:
+    import json
+    from importlib.metadata import version
+
+    assert (
+        runner.invoke(app, ["train", "--profile", str(fast_profile), "--steps", "30", "--out", str(tmp_path)]).exit_code
+        == 0
+    )
+    (run,) = (tmp_path / fast_profile.stem).iterdir()
+    assert json.loads((run / "run.json").read_text())["plugins"] == {"mpmlctl": version("mpmlctl")}

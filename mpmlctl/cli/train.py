@@ -19,6 +19,7 @@ from mpmlctl.cli.app import SET_OPTION, app, command, console
 from mpmlctl.episode import Loop
 from mpmlctl.errors import ConfigError, MpmlError
 from mpmlctl.profiles import Profile, load_profile
+from mpmlctl.registry import plugin_versions
 from mpmlctl.runs import (
     Checkpoint,
     RunFolder,
@@ -183,6 +184,7 @@ def _start(targets: list[Target], loops: list[Loop], out: Path, run_dir: Path | 
                 "steps": target.total,
                 "command": command_line(),
                 "versions": package_versions(),
+                "plugins": plugin_versions(target.profile),
                 "status": "running",
             }
             path = run_dir if run_dir is not None else default_run_path(out, target.profile.name, target.seed)

@@ -1,0 +1,71 @@
+"""The closed loop checks what plugins return and names the plugin when its code fails."""
+
+from __future__ import annotations
+
+import re
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+from mpmlctl.contracts import Transition
+from mpmlctl.episode import Loop
+from mpmlctl.errors import ActionError, PluginError
+from mpmlctl.profiles import load_profile
+from mpmlctl.training import build_loop
+
+NMPC_DPG = """description = "NMPC with a learner on the compiled model"
+[plant]
+plugin = "ideal"
+[controller]
+plugin = "nmpc"
+[learner]
+plugin = "cal"
+[task]
+episode_duration = 0.3
+"""
+
+
+@pytest.fixture
+def loop(write_profile: Callable[[str, str], Path]) -> Loop:
+    return build_loop(load_profile(str(write_profile("loop", NMPC_DPG))))
+
+
+@pytest.mark.parametrize(
+    ("returned", "problem"),
+    [(np.zeros(1), "shape (1,)"), (np.zeros(3), "shape (3,)"), (np.full(4, np.nan), "non-finite"), ([0.0] * 4, "list")],
+)
+def test_a_bad_learner_action_is_refused_naming_the_plugin(loop: Loop, returned: Any, problem: str) -> None:
+    loop.learner.act = lambda *args: returned  # type: ignore[method-assign, union-attr]
+    with pytest.raises(ActionError, match=rf"learner plugin 'cal' .*act\(\) returned .*{re.escape(problem)}"):
+        loop.episode(0, rng=None, learn=False)
+
+
+def test_a_bad_controller_action_is_refused_naming_the_plugin(loop: Loop) -> None:
+    loop.controller.act = lambda *args: np.zeros(5)  # type: ignore[method-assign, union-attr]
+    with pytest.raises(ActionError, match=r"controller plugin 'nmpc' .*act\(\) returned shape \(5,\)"):
+        loop.episode(0, rng=None, learn=False)
+
+
+@pytest.mark.parametrize(("kind", "method"), [("plant", "step"), ("learner", "update"), ("controller", "reset")])
+def test_an_exception_in_plugin_code_names_plugin_and_method(loop: Loop, kind: str, method: str) -> None:
+    def broken(*args: Any) -> Any:
+        raise ZeroDivisionError("inside the plugin")
+
+    setattr(getattr(loop, kind), method, broken)
+    with pytest.raises(PluginError, match=rf"{kind} plugin '.*' .*raised ZeroDivisionError in {method}") as info:
+        loop.episode(np.random.default_rng(0), rng=np.random.default_rng(1), learn=True)
+    assert isinstance(info.value.__cause__, ZeroDivisionError)
+
+
+def test_transitions_carry_the_idealized_prediction(loop: Loop) -> None:
+    seen: list[Transition] = []
+    loop.learner.update = seen.append  # type: ignore[method-assign, union-attr]
+    loop.episode(0, rng=np.random.default_rng(0), learn=True)
+    assert seen
+    for t in seen:
+        predicted = loop.predict(t.obs.x, t.u_nominal)[:4]
+        assert t.q_ideal is not None and np.array_equal(t.q_ideal, predicted)
+        assert t.mismatch == pytest.approx(float(np.linalg.norm(t.next_obs.q - predicted)), rel=1e-15)
