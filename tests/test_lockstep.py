@@ -205,9 +205,7 @@ def test_run_json_records_the_distributions_of_the_profiles_plugins(
     import json
     from importlib.metadata import version
 
-    assert (
-        runner.invoke(app, ["train", "--profile", str(fast_profile), "--steps", "30", "--out", str(tmp_path)]).exit_code
-        == 0
-    )
+    args = ["train", "--profile", str(fast_profile), "--steps", "30", "--out", str(tmp_path)]
+    assert runner.invoke(app, args).exit_code == 0
     (run,) = (tmp_path / fast_profile.stem).iterdir()
     assert json.loads((run / "run.json").read_text())["plugins"] == {"mpmlctl": version("mpmlctl")}
