@@ -6,6 +6,7 @@ each into its own ordinary run folder; one run is a batch of one.
 
 from __future__ import annotations
 
+import json
 import shutil
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -55,13 +56,39 @@ def parse_seeds(text: str) -> list[int]:
 
 @dataclass
 class Target:
-    """One run of the batch: its folder (None until created), profile, seed and step budget."""
+    """One run of the batch: profile, seed, step budget, and its folder (``run``, None until created:
+    then made at ``path``, or at a dated path under --out)."""
 
     profile: Profile
     seed: int
     total: int
     run: RunFolder | None = None
+    path: Path | None = None
+    progress: Path | None = None
+    """Where to write the steps done (for a sweep's display)."""
     created: bool = False
+
+
+def _cell_targets(cells: Path) -> list[Target]:
+    """The runs a sweep packs into one process: a JSON list of {profile, seed, steps, run_dir, progress}.
+
+    A cell whose run folder exists is resumed from its last checkpoint; the others start there.
+    """
+    try:
+        entries = json.loads(cells.read_text(encoding="utf-8"))
+        targets = []
+        for entry in entries:
+            run_dir, progress = Path(entry["run_dir"]), Path(entry["progress"])
+            if (run_dir / "run.json").is_file():
+                (target,) = _resume_targets([run_dir], None, [], None)
+                target.progress = progress
+            else:
+                profile = load_profile(str(entry["profile"]))
+                target = Target(profile, int(entry["seed"]), int(entry["steps"]), path=run_dir, progress=progress)
+            targets.append(target)
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        raise ConfigError(f"--cells {cells}: not a list of sweep cells ({type(exc).__name__}: {exc})") from exc
+    return targets
 
 
 def _resume_targets(
@@ -139,6 +166,7 @@ def train_command(
     ),
     run_dir: Path | None = typer.Option(None, "--run-dir", hidden=True, help="Exact run folder (used by sweep)."),
     progress_file: Path | None = typer.Option(None, "--progress-file", hidden=True, help="Write steps here (sweep)."),
+    cells: Path | None = typer.Option(None, "--cells", hidden=True, help="JSON list of sweep cells to train together."),
 ) -> None:
     """Train PROFILE's learner on its plant, with greedy test episodes and checkpoints."""
     if resume and dry_run:
@@ -147,21 +175,27 @@ def train_command(
         raise ConfigError("--seeds starts new runs; to resume a batch, repeat --resume RUN for each run")
     if seeds is not None and run_dir is not None:
         raise ConfigError("--run-dir names one run folder; it cannot be combined with --seeds")
-    if resume:
+    if cells is not None:
+        targets = _cell_targets(cells)
+    elif resume:
         targets = _resume_targets(resume, profile, overrides, steps)
     else:
         if profile is None:
             raise ConfigError("train needs --profile NAME (see 'mpmlctl profiles') or --resume RUN")
         targets = _new_targets(profile, overrides, parse_seeds(seeds) if seeds else [seed], steps, dry_run)
         check_writable(run_dir.parent if run_dir is not None else out)
+        for target in targets:
+            target.path = run_dir
+    if progress_file is not None and len(targets) == 1:
+        targets[0].progress = progress_file
     loops: list[Loop] = []
     try:
         for target in targets:
             loops.append(build_loop(target.profile))
         if len(loops) > 1 and any(loop.plant.realtime for loop in loops):
             raise ConfigError("a batch cannot drive a real robot: train one run at a time on hardware")
-        trainers = _start(targets, loops, out, run_dir)
-        results = _train(trainers, progress_file)
+        trainers = _start(targets, loops, out)
+        results = _train(trainers, [target.progress for target in targets])
     except BaseException as exc:
         reported = [_stopped(target, exc) for target in targets]
         if len(targets) == 1 and reported[0] is not None:
@@ -173,7 +207,7 @@ def train_command(
     _report(trainers, targets, results)
 
 
-def _start(targets: list[Target], loops: list[Loop], out: Path, run_dir: Path | None) -> list[Trainer]:
+def _start(targets: list[Target], loops: list[Loop], out: Path) -> list[Trainer]:
     """Create (or open) every run folder and its trainer; restore the resumed ones."""
     trainers = []
     for target, loop in zip(targets, loops, strict=True):
@@ -187,7 +221,7 @@ def _start(targets: list[Target], loops: list[Loop], out: Path, run_dir: Path | 
                 "plugins": plugin_versions(target.profile),
                 "status": "running",
             }
-            path = run_dir if run_dir is not None else default_run_path(out, target.profile.name, target.seed)
+            path = target.path or default_run_path(out, target.profile.name, target.seed)
             target.run = RunFolder.create(path, target.profile.to_toml(), info)
             target.created = True
         trainer = Trainer(target.profile, loop, target.run, target.seed, target.total)
@@ -217,9 +251,9 @@ def _stopped(target: Target, exc: BaseException) -> MpmlError | None:
     return None
 
 
-def _train(trainers: list[Trainer], progress_file: Path | None) -> list[Checkpoint | Exception]:
+def _train(trainers: list[Trainer], progress: list[Path | None]) -> list[Checkpoint | Exception]:
     with _progress_bar() as bar:
-        callbacks = [_display(bar, trainer, progress_file) for trainer in trainers]
+        callbacks = [_display(bar, trainer, file) for trainer, file in zip(trainers, progress, strict=True)]
         try:
             return train_together(trainers, callbacks)
         except KeyboardInterrupt:
