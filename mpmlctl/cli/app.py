@@ -2,11 +2,16 @@
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import json
+import logging
 import os
+import signal
 import sys
-from collections.abc import Callable
+import threading
+from collections.abc import Callable, Iterator
+from types import FrameType
 from typing import Any, ParamSpec, TypeVar
 
 import typer
@@ -32,28 +37,110 @@ SET_OPTION = typer.Option(
 )
 
 
+INTERRUPTING = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
+"""Ctrl-C, ``kill``/systemd/Ray, and a closed terminal."""
+
+
+class Interrupted(KeyboardInterrupt):
+    """One of INTERRUPTING, raised as a KeyboardInterrupt so that every interrupt path runs unchanged:
+    training saves its checkpoint, ``finally: plant.close()`` switches torque off."""
+
+    def __init__(self, signum: int) -> None:
+        super().__init__(signal.Signals(signum).name)
+        self.signum = signum
+
+
+def interrupting_signal(exc: KeyboardInterrupt) -> signal.Signals:
+    """The signal behind ``exc`` (SIGINT for a plain KeyboardInterrupt)."""
+    return signal.Signals(exc.signum) if isinstance(exc, Interrupted) else signal.SIGINT
+
+
+def interrupt_exit_code(exc: KeyboardInterrupt) -> int:
+    """128 + the signal's number, the shell's convention: 130 for SIGINT, 143 for SIGTERM, 129 for SIGHUP."""
+    return 128 + interrupting_signal(exc)
+
+
+@contextlib.contextmanager
+def signals_interrupt() -> Iterator[None]:
+    """While active, each of INTERRUPTING that is not ignored raises Interrupted (main thread only)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def interrupt(signum: int, frame: FrameType | None) -> None:
+        raise Interrupted(signum)
+
+    previous = {
+        signum: signal.signal(signum, interrupt)
+        for signum in INTERRUPTING
+        if signal.getsignal(signum) is not signal.SIG_IGN  # nohup: a closed terminal must not stop the run
+    }
+    try:
+        yield
+    finally:
+        for signum, handler in previous.items():
+            signal.signal(signum, handler)
+
+
+class _StderrLog(logging.Handler):
+    """One line per record on the current ``sys.stderr`` (looked up per record: rich's live display and
+    the test runner replace it)."""
+
+    def emit(self, record: logging.LogRecord) -> None:
+        try:
+            sys.stderr.write(self.format(record) + "\n")
+        except Exception:  # logging's own convention: a broken stream must not stop the program
+            self.handleError(record)
+
+
+LOG_HANDLER = _StderrLog()
+LOG_HANDLER.setFormatter(logging.Formatter("%(asctime)s.%(msecs)03d %(levelname)s %(name)s: %(message)s", "%H:%M:%S"))
+
+
+def configure_logging(verbose: bool) -> None:
+    """Warnings and errors always; INFO too with ``-v`` (a hardware dry run logs every command it would send)."""
+    root_logger = logging.getLogger()
+    if LOG_HANDLER not in root_logger.handlers:
+        root_logger.addHandler(LOG_HANDLER)
+    level = logging.INFO if verbose else logging.WARNING
+    LOG_HANDLER.setLevel(level)
+    if verbose:
+        root_logger.setLevel(logging.INFO)
+
+
 def debug_enabled() -> bool:
     return os.environ.get("MPMLCTL_DEBUG", "") not in ("", "0") or "--debug" in sys.argv
 
 
 @app.callback()
-def root(debug: bool = typer.Option(False, "--debug", help="Show tracebacks for errors.")) -> None:
+def root(
+    debug: bool = typer.Option(False, "--debug", help="Show tracebacks for errors."),
+    verbose: bool = typer.Option(
+        False, "--verbose", "-v", help="Log what is done (INFO) to stderr, e.g. each command a dry run would send."
+    ),
+) -> None:
     if debug:
         os.environ["MPMLCTL_DEBUG"] = "1"
+    configure_logging(verbose)
 
 
 def command(fn: Callable[P, R]) -> Callable[P, R]:
-    """Turn the tool's own errors into one line on stderr and their exit code (no traceback)."""
+    """Turn the tool's own errors into one line on stderr and their exit code (no traceback), and SIGINT,
+    SIGTERM and SIGHUP into Interrupted and exit code 128 + the signal."""
 
     @functools.wraps(fn)
     def wrapper(*args: P.args, **kwargs: P.kwargs) -> R:
         try:
-            return fn(*args, **kwargs)
+            with signals_interrupt():
+                return fn(*args, **kwargs)
         except MpmlError as exc:
             if debug_enabled():
                 raise
             typer.echo(f"error: {exc}", err=True)
             raise typer.Exit(exc.exit_code) from None
+        except KeyboardInterrupt as exc:
+            typer.echo(f"interrupted by {interrupting_signal(exc).name}", err=True)
+            raise typer.Exit(interrupt_exit_code(exc)) from None
 
     return wrapper
 

@@ -9,7 +9,7 @@ import typer
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TaskProgressColumn, TextColumn, TimeRemainingColumn
 from rich.table import Table
 
-from mpmlctl.cli.app import SET_OPTION, app, command, console
+from mpmlctl.cli.app import SET_OPTION, app, command, console, interrupt_exit_code
 from mpmlctl.errors import ConfigError, MpmlError
 from mpmlctl.profiles import Profile, load_profile
 from mpmlctl.runs import RunFolder, check_writable, command_line, default_run_path, package_versions, write_progress
@@ -158,7 +158,7 @@ def _train(trainer: Trainer, run: RunFolder, progress_file: Path | None) -> None
 
         try:
             trainer.train(show)
-        except KeyboardInterrupt:
+        except KeyboardInterrupt as exc:
             run.update_info(status="interrupted")
             bar.stop()
             typer.echo(
@@ -166,7 +166,7 @@ def _train(trainer: Trainer, run: RunFolder, progress_file: Path | None) -> None
                 f"Resume with: mpmlctl train --resume {run.path}",
                 err=True,
             )
-            raise typer.Exit(130) from None
+            raise typer.Exit(interrupt_exit_code(exc)) from None
     run.update_info(status="done")
     _print_summary(trainer, run)
 

@@ -14,12 +14,14 @@ Modelled firmware rules (ROBOTIS e-manual, XM430):
 
 from __future__ import annotations
 
+from collections import deque
 from dataclasses import dataclass
 
 from mpmlctl.emulator import control_table as ct
 from mpmlctl.emulator.protocol import ALERT_BIT, ErrorCode
 
 EEPROM_END = 64
+RECENT_WRITES = 16
 
 
 @dataclass(frozen=True, slots=True)
@@ -44,6 +46,8 @@ class Servo:
         self.memory = bytearray(ct.TABLE_SIZE)
         self._pending: tuple[int, bytes] | None = None
         self._last_instruction = 0.0
+        self.recent_writes: deque[tuple[str, int]] = deque(maxlen=RECENT_WRITES)
+        """(field name, value) of the last writes a client made, oldest first: what tests read back."""
         self.factory_reset(0xFF)
         self.set(ct.ID, servo_id)
 
@@ -164,6 +168,7 @@ class Servo:
 
     def _apply(self, write: _Write) -> None:
         self.set(write.field, write.value)
+        self.recent_writes.append((write.field.name, write.value))
 
     # ---- time
     def heard(self, now: float) -> None:

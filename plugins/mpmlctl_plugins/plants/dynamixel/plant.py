@@ -84,7 +84,7 @@ def ask_operator(q: FloatArray) -> None:
 
 
 class DynamixelPlant:
-    """The real Leo. Use it as a context manager so SIGINT/SIGTERM switch torque off first."""
+    """The real Leo. While it is open, SIGINT, SIGTERM and SIGHUP switch torque off first (``SignalGuard``)."""
 
     Config: ClassVar[type[DynamixelConfig]] = DynamixelConfig
     realtime = True
@@ -123,6 +123,7 @@ class DynamixelPlant:
         self._reading: Reading | None = None
         self._bus.open()
         atexit.register(self.close)
+        self._guard.__enter__()
         try:
             self._setup()
         except BaseException:
@@ -166,42 +167,54 @@ class DynamixelPlant:
 
     # ---- context manager and exit paths
     def __enter__(self) -> DynamixelPlant:
-        self._guard.__enter__()
         return self
 
     def __exit__(
         self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
     ) -> None:
-        try:
-            self.close()
-        finally:
-            self._guard.__exit__(exc_type, exc, tb)
+        self.close()
 
     def close(self) -> None:
-        """Torque off (verified when the bus still answers) and release the port. Idempotent."""
+        """Torque off (verified when the bus still answers), release the port and the signals. Idempotent."""
         if self._closed:
             return
         self._closed = True
         atexit.unregister(self.close)
         try:
-            self._torque_off()
+            log.info("close: %s", self._torque_off())
             self._verify_torque_off()
         finally:
             self._bus.close()
+            self._guard.__exit__(None, None, None)
 
     def _emergency_stop(self) -> None:
+        if self._closed:
+            return
         self._stopped = "stopped by a signal"
         self._bus.interrupt()  # the signal may have arrived in the middle of a transaction
-        self._torque_off()
+        log.info("stopped by a signal: %s", self._torque_off())
 
-    def _torque_off(self) -> None:
-        """Goal PWM 0 and Torque Enable 0 on every servo, as broadcast Sync Writes (nothing to wait for)."""
-        self._torque_on = False
+    def _torque_off(self) -> str:
+        """Goal PWM 0 and Torque Enable 0 on every servo, as broadcast Sync Writes (nothing to wait for).
+
+        Returns what happened, for messages: only a sent Torque Enable 0 counts as switched off.
+        """
+        failed = []
         for field in (ct.GOAL_PWM, ct.TORQUE_ENABLE):
             try:
                 self._bus.sync_write(field, dict.fromkeys(self._ids, 0))
             except (HardwareError, OSError) as exc:
                 log.error("torque off: could not send %s=0: %s", field.name, exc)
+                failed.append(field.name)
+        was_on, self._torque_on = self._torque_on, False
+        if ct.TORQUE_ENABLE.name not in failed:
+            return "torque switched off"
+        if not was_on:
+            return "torque was not on"
+        return (
+            f"could not send torque off ({', '.join(f'{name}=0' for name in failed)}); the servos' Bus Watchdog, "
+            f"armed at {1000 * self.config.watchdog_s:.0f} ms, stops them when no packet arrives"
+        )
 
     def _verify_torque_off(self) -> None:
         still_on = []
@@ -219,8 +232,7 @@ class DynamixelPlant:
         """Torque off, remember why, and build the error to raise."""
         where = "while driving to the start pose" if self._resetting else f"at step {self._period} of the episode"
         self._stopped = f"{reason} {where}"
-        self._torque_off()
-        return HardwareError(f"{reason} {where}; torque switched off")
+        return HardwareError(f"{reason} {where}; {self._torque_off()}")
 
     def _check_running(self) -> None:
         if self._closed:
@@ -320,12 +332,16 @@ class DynamixelPlant:
     def _torque_enable(self) -> None:
         if self.config.dry_run or self._torque_on:
             return
-        for servo_id in self._ids:
-            self._bus.write_field(servo_id, ct.BUS_WATCHDOG, 0)
-            self._bus.write_field(servo_id, ct.BUS_WATCHDOG, self.config.bus_watchdog)
-            self._bus.write_field(servo_id, ct.GOAL_PWM, 0)
-            self._bus.write_field(servo_id, ct.TORQUE_ENABLE, 1)
-        self._torque_on = True
+        self._torque_on = True  # before the first write: from here on some servo may hold torque
+        try:
+            for servo_id in self._ids:
+                self._bus.write_field(servo_id, ct.BUS_WATCHDOG, 0)
+                self._bus.write_field(servo_id, ct.BUS_WATCHDOG, self.config.bus_watchdog)
+                self._bus.write_field(servo_id, ct.GOAL_PWM, 0)
+                self._bus.write_field(servo_id, ct.TORQUE_ENABLE, 1)
+        except Exception:
+            self._torque_off()  # no servo keeps torque that the others did not get
+            raise
 
     # ---- Plant protocol
     def reset(self, q: FloatArray) -> Observation:
@@ -336,7 +352,7 @@ class DynamixelPlant:
             raise HardwareError(f"reset pose must be 4 finite angles (ankle, knee, hip, arm), got {q!r}")
         try:
             if self.config.dry_run:
-                log.info("dry run: would drive to q = %s rad", np.round(target, 3).tolist())
+                log.info("dry run: would switch torque on and drive to q = %s rad", np.round(target, 3).tolist())
                 reading = self._sense()
             elif self.config.reset_mode == "prompt":
                 self._torque_off()

@@ -84,33 +84,44 @@ def limit_problem(reading: Reading, q: FloatArray, qdot: FloatArray, config: Dyn
 
 
 class SignalGuard:
-    """While active, SIGINT and SIGTERM first call ``stop`` (torque off), then interrupt the program.
+    """While active, SIGINT, SIGTERM and SIGHUP first call ``stop`` (torque off), then the handler that was there.
 
-    SIGINT raises KeyboardInterrupt and SIGTERM SystemExit(143), so ``finally`` blocks and context
-    managers still run. Only the main thread can install handlers; elsewhere the guard does nothing.
+    Under ``mpmlctl`` that handler raises a KeyboardInterrupt (``mpmlctl/cli/app.py``), so a run saves its
+    checkpoint and exits 128 + the signal. Without one, SIGINT raises KeyboardInterrupt and SIGTERM and
+    SIGHUP raise SystemExit(128 + signal), so ``finally`` blocks and context managers still run. A signal
+    that was ignored (``nohup``) stays ignored. Only the main thread can install handlers; elsewhere the
+    guard does nothing.
     """
 
-    SIGNALS = (signal.SIGINT, signal.SIGTERM)
+    SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
 
     def __init__(self, stop: Callable[[], None]) -> None:
         self._stop = stop
         self._previous: dict[int, Any] = {}
 
     def _handle(self, signum: int, frame: FrameType | None) -> None:
-        self._stop()
-        if signum == signal.SIGINT:
-            raise KeyboardInterrupt
-        raise SystemExit(128 + signum)
+        try:
+            self._stop()
+        finally:
+            previous = self._previous.get(signum)
+            if callable(previous):
+                previous(signum, frame)
+            elif signum == signal.SIGINT:
+                raise KeyboardInterrupt
+            else:
+                raise SystemExit(128 + signum)
 
     def __enter__(self) -> SignalGuard:
-        if threading.current_thread() is threading.main_thread():
+        if threading.current_thread() is threading.main_thread() and not self._previous:
             for signum in self.SIGNALS:
-                self._previous[signum] = signal.signal(signum, self._handle)
+                if signal.getsignal(signum) is not signal.SIG_IGN:
+                    self._previous[signum] = signal.signal(signum, self._handle)
         return self
 
     def __exit__(
         self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
     ) -> None:
         for signum, handler in self._previous.items():
-            signal.signal(signum, handler)
+            if signal.getsignal(signum) == self._handle:  # a handler set on top of ours stays
+                signal.signal(signum, handler)
         self._previous.clear()

@@ -52,6 +52,8 @@ def _child(
                 elif command == "get":
                     servo_id, name = args
                     conn.send(emulator.servos[servo_id].get(ct.BY_NAME[name]))
+                elif command == "writes":
+                    conn.send({i: list(s.recent_writes) for i, s in emulator.servos.items()})
                 elif command == "packets":
                     conn.send(emulator.packets)
                 elif command == "mute":
@@ -78,6 +80,11 @@ class EmulatorProcess:
 
     def torque(self) -> dict[int, bool]:
         result: dict[int, bool] = self.ask("torque")
+        return result
+
+    def last_writes(self) -> dict[int, list[tuple[str, int]]]:
+        """Per servo ID, the last writes it received, (field name, value), oldest first."""
+        result: dict[int, list[tuple[str, int]]] = self.ask("writes")
         return result
 
     def stop(self) -> None:

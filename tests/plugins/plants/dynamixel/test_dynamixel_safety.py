@@ -16,13 +16,15 @@ from mpmlctl.errors import HardwareError
 
 
 @pytest.mark.parametrize(
-    ("signum", "raised"), [(signal.SIGINT, KeyboardInterrupt), (signal.SIGTERM, SystemExit)], ids=["SIGINT", "SIGTERM"]
+    ("signum", "raised"),
+    [(signal.SIGINT, KeyboardInterrupt), (signal.SIGTERM, SystemExit), (signal.SIGHUP, SystemExit)],
+    ids=["SIGINT", "SIGTERM", "SIGHUP"],
 )
 def test_a_signal_mid_episode_switches_torque_off(launch: Launcher, signum: int, raised: type[BaseException]) -> None:
     emu = launch()
-    plant = DynamixelPlant(fast_config(emu.port))
     previous = signal.getsignal(signum)
-    with pytest.raises(raised), plant:
+    plant = DynamixelPlant(fast_config(emu.port))  # guarded from construction on, not only inside a with block
+    with pytest.raises(raised) as caught:
         obs = plant.reset(STANDING)
         hold = Hold()
         assert all(emu.torque().values())
@@ -31,8 +33,50 @@ def test_a_signal_mid_episode_switches_torque_off(launch: Launcher, signum: int,
         for _ in range(100):
             obs = plant.step(hold(obs))
         pytest.fail("the signal did not interrupt the episode")
-    assert not any(emu.torque().values())
+    assert not any(emu.torque().values()), "the handler itself switched torque off: the plant is not closed yet"
+    if raised is SystemExit:
+        assert caught.value.code == 128 + signum
+    plant.close()
     assert signal.getsignal(signum) is previous  # handler restored
+
+
+def test_a_signal_calls_the_previous_handler_after_torque_off(launch: Launcher) -> None:
+    emu = launch()
+    torque_when_called: list[bool] = []
+
+    class PreviousHandlerError(Exception):
+        pass
+
+    def previous(signum: int, frame: object) -> None:
+        torque_when_called.append(any(emu.torque().values()))
+        raise PreviousHandlerError
+
+    old = signal.signal(signal.SIGTERM, previous)
+    try:
+        with DynamixelPlant(fast_config(emu.port)) as plant:
+            plant.reset(STANDING)
+            with pytest.raises(PreviousHandlerError):
+                os.kill(os.getpid(), signal.SIGTERM)
+                time.sleep(1.0)
+            assert signal.getsignal(signal.SIGTERM) != previous  # still guarded until closed
+        assert torque_when_called == [False]
+        assert signal.getsignal(signal.SIGTERM) is previous
+    finally:
+        signal.signal(signal.SIGTERM, old)
+
+
+def test_an_ignored_signal_stays_ignored(launch: Launcher) -> None:
+    emu = launch()
+    old = signal.signal(signal.SIGHUP, signal.SIG_IGN)  # what nohup does
+    try:
+        with DynamixelPlant(fast_config(emu.port)) as plant:
+            assert signal.getsignal(signal.SIGHUP) is signal.SIG_IGN
+            obs = plant.reset(STANDING)
+            os.kill(os.getpid(), signal.SIGHUP)
+            plant.step(Hold()(obs))  # still running
+            assert all(emu.torque().values())
+    finally:
+        signal.signal(signal.SIGHUP, old)
 
 
 def test_silence_on_the_bus_stops_within_the_loss_timeout(launch: Launcher) -> None:
@@ -62,10 +106,12 @@ def test_a_vanished_port_is_a_hardware_error(launch: Launcher) -> None:
         emu.ask("vanish")
         start = time.monotonic()
         # The loss shows on whichever comes first after the port closed: the next command or the next read.
-        lost = r"(communication lost|could not send the command).*torque switched off"
-        with pytest.raises(HardwareError, match=lost):
+        lost = r"(communication lost|could not send the command).*"
+        off = r"could not send torque off \(.*torque_enable=0\); the servos' Bus Watchdog, armed at 100 ms, stops them"
+        with pytest.raises(HardwareError, match=lost + off) as caught:
             for _ in range(20):
                 obs = plant.step(hold(obs))
+        assert "torque switched off" not in str(caught.value)  # it was not: the port is gone
         assert time.monotonic() - start < 0.5
         assert plant.stats["port_errors"] > 0
 
