@@ -1,17 +1,19 @@
 """Profiles: TOML files naming a plant, a nominal controller and a learner, with their settings.
 
 A profile never executes code. Every section is validated by a frozen pydantic model that forbids
-unknown keys; plugin sections are validated by the plugin's own ``Config``.
+unknown keys; plugin sections are validated by the plugin's own ``Config``. Every float, in any
+section, must be finite. ``--set`` overrides apply to the resolved profile (short forms expanded).
 """
 
 from __future__ import annotations
 
 import difflib
+import math
 import os
 import tomllib
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 import tomli_w
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
@@ -23,6 +25,7 @@ from mpmlctl.task import TaskConfig
 BUILTIN_DIR = Path(__file__).resolve().parent.parent / "profiles"
 SECTIONS: dict[str, Group] = {"plant": "plants", "controller": "controllers", "learner": "learners"}
 TOP_LEVEL = ("description", *SECTIONS, "task", "training")
+M = TypeVar("M", bound=BaseModel)
 
 
 class TrainingConfig(BaseModel):
@@ -61,16 +64,34 @@ class Profile(BaseModel):
     task: TaskConfig = Field(default_factory=TaskConfig)
     training: TrainingConfig = Field(default_factory=TrainingConfig)
 
-    def resolved(self) -> dict[str, Any]:
-        """The profile as plain data (TOML-able: no None values), overrides applied."""
+    def resolved(self, keep_none: bool = False) -> dict[str, Any]:
+        """The profile as plain data, overrides applied; TOML-able (no None values) unless ``keep_none``."""
+        exclude_none = not keep_none
         out: dict[str, Any] = {"description": self.description}
         for key in SECTIONS:
             section: PluginSection | None = getattr(self, key)
             if section is not None:
-                out[key] = {"plugin": section.plugin, **section.config.model_dump(mode="json", exclude_none=True)}
-        out["task"] = self.task.model_dump(mode="json", exclude_none=True)
-        out["training"] = self.training.model_dump(mode="json", exclude_none=True)
+                out[key] = {
+                    "plugin": section.plugin,
+                    **section.config.model_dump(mode="json", exclude_none=exclude_none),
+                }
+        out["task"] = self.task.model_dump(mode="json", exclude_none=exclude_none)
+        out["training"] = self.training.model_dump(mode="json", exclude_none=exclude_none)
         return out
+
+    def unset_keys(self) -> list[str]:
+        """Dotted keys of the fields whose value is None (off, or not given): TOML has no way to write them."""
+
+        def walk(data: Mapping[str, Any], prefix: str) -> list[str]:
+            keys: list[str] = []
+            for key, value in data.items():
+                if value is None:
+                    keys.append(f"{prefix}{key}")
+                elif isinstance(value, Mapping):
+                    keys.extend(walk(value, f"{prefix}{key}."))
+            return keys
+
+        return walk(self.resolved(keep_none=True), "")
 
     def to_toml(self) -> str:
         return tomli_w.dumps(self.resolved())
@@ -132,15 +153,27 @@ def parse_override(text: str) -> tuple[list[str], Any]:
     return path, value
 
 
-def apply_overrides(raw: dict[str, Any], overrides: Sequence[str]) -> tuple[dict[str, Any], set[str]]:
-    """Copy of ``raw`` with ``--set`` values in place, and the dotted keys that were set."""
+def apply_overrides(
+    raw: dict[str, Any],
+    overrides: Sequence[str],
+    resolve: Callable[[dict[str, Any]], dict[str, Any]] | None = None,
+) -> tuple[dict[str, Any], set[str]]:
+    """Copy of ``raw`` with ``--set`` values in place, and the dotted keys that were set.
+
+    ``resolve`` (the data -> the resolved profile as plain data) expands a short form that an override
+    reaches into, such as ``friction = "coulomb"`` for ``--set plant.friction.voltage=0.3``.
+    """
     data: dict[str, Any] = _deep_copy(raw)
     keys = set()
     for text in overrides:
         path, value = parse_override(text)
         node = data
-        for part in path[:-1]:
+        for depth, part in enumerate(path[:-1]):
             child = node.setdefault(part, {})
+            if not isinstance(child, dict) and resolve is not None:
+                child = _lookup(resolve(data), path[: depth + 1])
+                if isinstance(child, dict):
+                    node[part] = child = _deep_copy(child)
             if not isinstance(child, dict):
                 raise ConfigError(f"--set '{text}': '{part}' is a value, not a table")
             node = child
@@ -149,19 +182,95 @@ def apply_overrides(raw: dict[str, Any], overrides: Sequence[str]) -> tuple[dict
     return data, keys
 
 
+def _lookup(data: Mapping[str, Any], path: Sequence[str]) -> Any:
+    for part in path:
+        if not isinstance(data, Mapping) or part not in data:
+            return None
+        data = data[part]
+    return data
+
+
 def _deep_copy(raw: Mapping[str, Any]) -> dict[str, Any]:
     return {k: _deep_copy(v) if isinstance(v, Mapping) else v for k, v in raw.items()}
 
 
-def _validation_message(where: str, exc: ValidationError, overridden: set[str], prefix: str) -> str:
+def _is_non_finite(value: Any) -> bool:
+    """A float (or a string read as one, as pydantic does) that is NaN or infinite."""
+    if isinstance(value, bool) or not isinstance(value, float | int | str):
+        return False
+    try:
+        return not math.isfinite(float(value))
+    except (ValueError, OverflowError):  # not a number, or an int too large for a float (a range error)
+        return False
+
+
+def _first_non_finite(value: Any, key: str) -> tuple[str, float] | None:
+    """(dotted key, value) of the first NaN or infinity in a validated value: models, mappings, sequences."""
+    if isinstance(value, float):
+        return None if math.isfinite(value) else (key, value)
+    if isinstance(value, BaseModel):
+        children: list[tuple[str, Any]] = [(name, getattr(value, name)) for name in type(value).model_fields]
+    elif isinstance(value, Mapping):
+        children = [(str(k), v) for k, v in value.items()]
+    elif isinstance(value, list | tuple):
+        children = [(str(i), v) for i, v in enumerate(value)]
+    else:
+        return None
+    for name, child in children:
+        found = _first_non_finite(child, f"{key}.{name}")
+        if found is not None:
+            return found
+    return None
+
+
+def _from_set(key: str, overridden: set[str]) -> str:
+    parts = key.split(".")
+    set_here = any(".".join(parts[:n]) in overridden for n in range(1, len(parts) + 1))
+    return " (from --set)" if set_here else ""
+
+
+def _input_path(data: Any, loc: Sequence[int | str]) -> list[str]:
+    """The parts of an error's location that are keys of the input: drops the tags pydantic adds for the
+    members of a union (``failure_reward.float``, ``friction.coulomb.voltage``)."""
+    path = []
+    for part in loc:
+        in_mapping = isinstance(data, Mapping) and part in data
+        in_sequence = isinstance(data, list | tuple) and isinstance(part, int) and 0 <= part < len(data)
+        if in_mapping or in_sequence:
+            data = data[part]
+            path.append(str(part))
+    return path
+
+
+def _validation_message(where: str, exc: ValidationError, overridden: set[str], prefix: str, data: Any) -> str:
     err = exc.errors()[0]
-    loc = ".".join(str(p) for p in err["loc"])
-    key = f"{prefix}.{loc}" if loc else prefix
-    via = " (from --set)" if key in overridden else ""
+    parts = [str(p) for p in err["loc"]] if err["type"] == "missing" else _input_path(data, err["loc"])
+    key = ".".join([prefix, *parts])
+    via = _from_set(key, overridden)
     if err["type"] == "extra_forbidden":
         return f"{where}: unknown key '{key}'{via}; remove it or check the spelling ('mpmlctl show' lists the keys)"
     found = err.get("input")
-    return f"{where}: key '{key}'{via}: {err['msg']}, found {found!r}"
+    problem = "must be finite" if _is_non_finite(found) else err["msg"]
+    return f"{where}: key '{key}'{via}: {problem}, found {found!r}"
+
+
+def _validated(model: type[M], data: Any, where: str, prefix: str, overridden: set[str]) -> M:
+    """``data`` validated by ``model``, every float in it finite (for any plugin's Config); else ConfigError.
+
+    Floats are checked before validation (a NaN fails range checks and validators with other words) and
+    after it (a string such as "inf" becomes a float).
+    """
+    found = _first_non_finite(data, prefix)
+    if found is None:
+        try:
+            validated = model.model_validate(data)
+        except ValidationError as exc:
+            raise ConfigError(_validation_message(where, exc, overridden, prefix, data)) from exc
+        found = _first_non_finite(validated, prefix)
+        if found is None:
+            return validated
+    key, value = found
+    raise ConfigError(f"{where}: key '{key}'{_from_set(key, overridden)}: must be finite, found {value!r}")
 
 
 def _plugin_section(where: str, key: str, raw: Any, overridden: set[str]) -> PluginSection:
@@ -169,10 +278,7 @@ def _plugin_section(where: str, key: str, raw: Any, overridden: set[str]) -> Plu
         raise ConfigError(f"{where}: [{key}] needs a string key 'plugin', for example plugin = \"ideal\"")
     options = {k: v for k, v in raw.items() if k != "plugin"}
     cls = load_plugin(SECTIONS[key], raw["plugin"])
-    try:
-        config = cls.Config.model_validate(options)
-    except ValidationError as exc:
-        raise ConfigError(_validation_message(f"{where} [{key}] ({raw['plugin']})", exc, overridden, key)) from exc
+    config = _validated(cls.Config, options, f"{where} [{key}] ({raw['plugin']})", key, overridden)
     return PluginSection(plugin=raw["plugin"], config=config)
 
 
@@ -190,10 +296,7 @@ def profile_from_dict(raw: Mapping[str, Any], name: str, source: str, overridden
         if key in raw:
             fields[key] = _plugin_section(source, key, raw[key], overridden)
     for key, model in (("task", TaskConfig), ("training", TrainingConfig)):
-        try:
-            fields[key] = model.model_validate(raw.get(key, {}))
-        except ValidationError as exc:
-            raise ConfigError(_validation_message(f"{source} [{key}]", exc, overridden, key)) from exc
+        fields[key] = _validated(model, raw.get(key, {}), f"{source} [{key}]", key, overridden)
     if not isinstance(fields["description"], str):
         raise ConfigError(f"{source}: key 'description': expected a string, found {fields['description']!r}")
     return Profile(**fields)
@@ -202,5 +305,9 @@ def profile_from_dict(raw: Mapping[str, Any], name: str, source: str, overridden
 def load_profile(name_or_path: str, overrides: Sequence[str] = ()) -> Profile:
     """Find, read, override and validate a profile."""
     path = locate(name_or_path)
-    raw, overridden = apply_overrides(read_toml(path), overrides)
+
+    def resolve(data: dict[str, Any]) -> dict[str, Any]:
+        return profile_from_dict(data, path.stem, str(path)).resolved()
+
+    raw, overridden = apply_overrides(read_toml(path), overrides, resolve)
     return profile_from_dict(raw, path.stem, str(path), overridden)

@@ -60,6 +60,8 @@ PITCH_WEIGHT = 50.0
 """Per radian of torso-pitch error from 0.3 rad."""
 RATE_WEIGHT = 3.0
 """Per rad/s of each joint rate."""
+MAX_ROOT_HEIGHT = 0.4
+"""m: a root-height setpoint above this is out of reach (0.394 m with every joint at 0)."""
 
 
 class TaskConfig(BaseModel):
@@ -67,21 +69,31 @@ class TaskConfig(BaseModel):
 
     model_config = ConfigDict(frozen=True, extra="forbid")
 
-    h_low: float = Field(params.H_LOW, gt=0.0, description="Low root-height setpoint, m.")
-    h_high: float = Field(params.H_HIGH, gt=0.0, description="High root-height setpoint, m.")
-    tolerance: float = Field(0.01, gt=0.0, description="Switch when |h - setpoint| is below this, m.")
+    h_low: float = Field(
+        params.H_LOW, gt=0.0, le=MAX_ROOT_HEIGHT, description="Low root-height setpoint, m (Leo's reach: 0.39 m)."
+    )
+    h_high: float = Field(
+        params.H_HIGH, gt=0.0, le=MAX_ROOT_HEIGHT, description="High root-height setpoint, m (Leo's reach: 0.39 m)."
+    )
+    tolerance: float = Field(0.01, gt=0.0, le=0.05, description="Switch when |h - setpoint| is below this, m.")
     zdot_tolerance: float = Field(
         0.01, gt=0.0, description="At the low setpoint also require |CoM z velocity| below this, m/s."
     )
-    episode_duration: float = Field(15.0, gt=0.0, description="Episode length, s (500 steps of 0.03 s).")
-    fall_pitch: float = Field(params.FALL_PITCH, gt=0.0, description="A fall when |torso pitch| exceeds this, rad.")
+    episode_duration: float = Field(
+        15.0, gt=0.0, le=3600.0, description="Episode length, s (500 steps of 0.03 s; at most an hour)."
+    )
+    fall_pitch: float = Field(
+        params.FALL_PITCH, gt=0.0, le=math.pi, description="A fall when |torso pitch| exceeds this, rad."
+    )
     failure_rate: float = Field(
         params.FAILURE_RATE, gt=0.0, description="A failure when any |joint rate| exceeds this, rad/s."
     )
     randomize_starts: bool = Field(
         False, description="Perturb learning-episode start angles by U(-1, 1) x randomization_amplitude."
     )
-    randomization_amplitude: float = Field(0.01, ge=0.0, description="Amplitude of the start perturbation, rad.")
+    randomization_amplitude: float = Field(
+        0.01, ge=0.0, le=0.5, description="Amplitude of the start perturbation, rad (at most 0.5)."
+    )
 
 
 @dataclass(frozen=True, slots=True)

@@ -50,10 +50,14 @@ def show_command(profile: str, overrides: list[str] = SET_OPTION, json_out: bool
     """Print PROFILE resolved: every field with its value, overrides applied."""
     resolved = load_profile(profile, overrides)
     if json_out:
-        print_json({"name": resolved.name, "source": resolved.source, **resolved.resolved()})
+        print_json({"name": resolved.name, "source": resolved.source, **resolved.resolved(keep_none=True)})
         return
     console.print(f"[bold]{resolved.name}[/bold]  ({resolved.source})")
     console.print(resolved.to_toml(), markup=False, highlight=False)
+    unset = resolved.unset_keys()
+    if unset:  # as TOML comments, so that the output stays a valid profile
+        lines = ["# none (TOML has no none: leave the key out to keep it):", *(f"# {key} = none" for key in unset)]
+        console.print("\n".join(lines), markup=False, highlight=False)
 
 
 @app.command("plugins")

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import tomllib
 from collections.abc import Callable
 from importlib.metadata import EntryPoint
 from pathlib import Path
@@ -137,3 +138,25 @@ def test_broken_plugin_does_not_hide_the_others(runner: CliRunner) -> None:
     assert rows["ideal"]["status"] == "ok"
     strict = runner.invoke(app, ["plugins", "--strict"])
     assert strict.exit_code == 2
+
+
+def test_show_prints_every_field_even_those_that_are_none(runner: CliRunner) -> None:
+    shown = json.loads(runner.invoke(app, ["show", "sim-thermal-mpml", "--json"]).stdout)
+    assert shown["controller"]["udot_max"] is None and shown["controller"]["max_step_ms"] is None
+    assert shown["plant"]["friction"]["initial_temperature"] is None
+    result = runner.invoke(app, ["show", "sim-thermal-mpml"])
+    assert result.exit_code == 0, result.output
+    text = result.stdout.split("\n", 1)[1]  # after the title line: the profile as TOML
+    for key in ("controller.udot_max", "controller.max_step_ms", "plant.friction.initial_temperature"):
+        assert f"# {key} = none" in text
+    assert tomllib.loads(text)["controller"]["plugin"] == "nmpc"  # still a valid profile
+
+
+def test_show_applies_a_set_inside_a_short_form(runner: CliRunner) -> None:
+    result = runner.invoke(app, ["show", "sim-mpml", "--set", "plant.friction.voltage=0.3", "--json"])
+    assert result.exit_code == 0, result.output
+    assert json.loads(result.stdout)["plant"]["friction"] == {"kind": "coulomb", "voltage": 0.3, "sharpness": 2000.0}
+
+
+def test_a_non_finite_setting_is_one_line(runner: CliRunner) -> None:
+    fails_with(runner, ["show", "sim-mpml", "--set", "controller.horizon_s=nan"], "must be finite, found nan")

@@ -10,7 +10,9 @@ from __future__ import annotations
 
 import contextlib
 import logging
+import os
 import select
+import stat
 import termios
 import time
 from collections.abc import Callable, Mapping, Sequence
@@ -20,7 +22,7 @@ import dynamixel_sdk as sdk
 import serial
 
 from mpmlctl.emulator.protocol import ErrorCode
-from mpmlctl.errors import HardwareError
+from mpmlctl.errors import ConfigError, HardwareError
 from mpmlctl_plugins.plants.dynamixel import control_table as ct
 
 log = logging.getLogger(__name__)
@@ -86,12 +88,23 @@ class ServoBus:
 
     # ---- port
     def open(self) -> None:
+        """Open the port; ConfigError for a path that is not a serial device, HardwareError when opening fails."""
+        try:
+            is_device = stat.S_ISCHR(os.stat(self.port_name).st_mode)
+        except FileNotFoundError:
+            raise ConfigError(
+                f"servo port {self.port_name} does not exist: check the device path and that the adapter is "
+                "plugged in (ls /dev/ttyUSB* /dev/ttyACM*)"
+            ) from None
+        except OSError:
+            is_device = True  # cannot tell (permissions): opening it says what is wrong
+        if not is_device:
+            raise ConfigError(f"servo port {self.port_name} is not a serial device; give one such as /dev/ttyUSB0")
         try:
             ok = self._port.openPort() and self._port.setBaudRate(self.baudrate)
         except (OSError, serial.SerialException) as exc:
             raise HardwareError(
-                f"cannot open servo port {self.port_name}: {exc}; check the cable, the path "
-                "(--set plant.port=...) "
+                f"cannot open servo port {self.port_name}: {exc}; check the cable, the device path "
                 "and that your user may use it (group 'dialout')"
             ) from exc
         if not ok:

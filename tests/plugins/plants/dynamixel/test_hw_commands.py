@@ -64,3 +64,19 @@ def test_emulate_serves_until_interrupted(tmp_path: Path, runner: CliRunner) -> 
 def test_emulate_refuses_a_bad_fault_option(runner: CliRunner) -> None:
     result = runner.invoke(app, ["emulate", "--drop", "2"])
     assert result.exit_code == 2 and "fault option drop_probability" in result.stderr and "found 2.0" in result.stderr
+
+
+def test_scan_of_a_missing_port_is_a_usage_error(runner: CliRunner, tmp_path: Path) -> None:
+    not_a_device = tmp_path / "notes.txt"
+    not_a_device.write_text("x")
+    for port, said in ((tmp_path / "ttyNONE", "does not exist"), (not_a_device, "is not a serial device")):
+        result = runner.invoke(app, ["hw", "scan", "--port", str(port)])
+        assert result.exit_code == 2, result.output
+        (line,) = result.stderr.splitlines()
+        assert line.startswith(f"error: servo port {port} {said}")
+        assert "Traceback" not in result.output
+
+
+def test_check_of_a_missing_port_is_a_usage_error(runner: CliRunner, tmp_path: Path) -> None:
+    result = runner.invoke(app, ["hw", "check", "--set", f"plant.port={tmp_path / 'ttyNONE'}"])
+    assert result.exit_code == 2 and len(result.stderr.splitlines()) == 1 and "does not exist" in result.stderr
