@@ -209,11 +209,12 @@ class DynamixelPlant:
         was_on, self._torque_on = self._torque_on, False
         if ct.TORQUE_ENABLE.name not in failed:
             return "torque switched off"
+        unsent = f"could not send torque off ({', '.join(f'{name}=0' for name in failed)})"
         if not was_on:
-            return "torque was not on"
+            return f"{unsent}, but this plant had not switched torque on"
         return (
-            f"could not send torque off ({', '.join(f'{name}=0' for name in failed)}); the servos' Bus Watchdog, "
-            f"armed at {1000 * self.config.watchdog_s:.0f} ms, stops them when no packet arrives"
+            f"{unsent}; the servos' Bus Watchdog, armed at {1000 * self.config.watchdog_s:.0f} ms, stops them "
+            "when no packet arrives"
         )
 
     def _verify_torque_off(self) -> None:
