@@ -6,6 +6,7 @@ each into its own ordinary run folder; one run is a batch of one.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import shutil
 from collections.abc import Callable
@@ -16,7 +17,7 @@ import typer
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TaskProgressColumn, TextColumn, TimeRemainingColumn
 from rich.table import Table
 
-from mpmlctl.cli.app import SET_OPTION, app, command, console
+from mpmlctl.cli.app import SET_OPTION, app, command, console, interrupt_exit_code
 from mpmlctl.episode import Loop
 from mpmlctl.errors import ConfigError, MpmlError
 from mpmlctl.profiles import Profile, load_profile
@@ -256,16 +257,17 @@ def _train(trainers: list[Trainer], progress: list[Path | None]) -> list[Checkpo
         callbacks = [_display(bar, trainer, file) for trainer, file in zip(trainers, progress, strict=True)]
         try:
             return train_together(trainers, callbacks)
-        except KeyboardInterrupt:
+        except KeyboardInterrupt as exc:
             unfinished = [t for t in trainers if not t.done]
             for trainer in unfinished:
                 trainer.run.update_info(status="interrupted")
             bar.stop()
             saved = ", ".join(str(t.saved_steps) for t in unfinished)
-            typer.echo(
-                f"interrupted; checkpoint saved at step {saved}. Resume with: {_resume_hint(unfinished)}", err=True
-            )
-            raise typer.Exit(130) from None
+            with contextlib.suppress(OSError):  # after SIGHUP the terminal may be gone; the run is saved
+                typer.echo(
+                    f"interrupted; checkpoint saved at step {saved}. Resume with: {_resume_hint(unfinished)}", err=True
+                )
+            raise typer.Exit(interrupt_exit_code(exc)) from None
 
 
 def _report(trainers: list[Trainer], targets: list[Target], results: list[Checkpoint | Exception]) -> None:
