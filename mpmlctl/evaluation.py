@@ -1,5 +1,10 @@
 """Greedy test episodes of runs, policy files or profiles, aggregated into the paper's Table I.
 
+A run is shown by default as its record: the last greedy test pair of its final (or newest) checkpoint,
+read back without building a plant. ``rerun`` runs those greedy episodes again on the run's plant; a
+hardware plant (``dynamixel``, or any plant class with ``realtime = True``) only for a target the user
+named with ``hardware`` (``--rerun-hardware``). Dry runs of hardware have no results and are left out.
+
 L^u / E^u: cost / mismatch summed from the sitting start until the first switch (to the upper
 setpoint); L^l / E^l: the same from the standing start. A setpoint never reached sums the whole
 episode, and the table marks it. RMSE: the root mean square of q(t+1) - q_hat(t+1) over the episode's
@@ -24,7 +29,8 @@ from mpmlctl.episode import TRAJECTORY_COLUMNS, EpisodeResult
 from mpmlctl.errors import RunError
 from mpmlctl.policy_file import Policy, install_policy, read_policy
 from mpmlctl.profiles import Profile, load_profile
-from mpmlctl.runs import RunFolder, load_checkpoint
+from mpmlctl.registry import load_plugin
+from mpmlctl.runs import Checkpoint, RunFolder, load_checkpoint
 from mpmlctl.training import POSE_NAMES, POSES, build_loop
 
 LEARNER_PREFIX = "learner."
@@ -37,6 +43,48 @@ class Spec:
     kind: str
     target: str
     overrides: tuple[str, ...] = ()
+    rerun: bool = False
+    """For a run: run its greedy episodes again instead of reading its recorded test pair."""
+    hardware: bool = False
+    """The user named this target with --rerun-hardware: its episodes may run on a robot."""
+
+
+@dataclass(frozen=True)
+class TestEpisode:
+    """What Table I needs of one greedy test episode, run now or read back from a run's metrics.csv."""
+
+    pose: int
+    switches: int
+    cost_to_switch: float
+    mismatch_to_switch: float
+    reached: bool
+    rmse: float
+    falls: int
+    violations: int
+    fallbacks: int
+    switch_times: list[float] | None = None
+    """Seconds from the start; metrics.csv does not record them (None for a recorded episode)."""
+
+    @property
+    def squats(self) -> float:
+        return self.switches / 2.0
+
+    @classmethod
+    def from_result(cls, r: EpisodeResult) -> TestEpisode:
+        return cls(
+            r.pose, r.switches, r.cost_to_switch, r.mismatch_to_switch, r.reached, r.rmse, r.falls, r.violations,
+            r.fallbacks, list(r.switch_times),
+        )  # fmt: skip
+
+    @classmethod
+    def from_metrics(cls, row: dict[str, Any]) -> TestEpisode:
+        """A row of metrics.csv (see ``training.metric_row``); floats there are written exactly (repr)."""
+        pose = POSE_NAMES.index(str(row["pose"]))
+        suffix = "_u" if pose == 0 else "_l"
+        return cls(
+            pose, int(row["switches"]), float(row["L" + suffix]), float(row["E" + suffix]), bool(int(row["reached"])),
+            float(row["rmse"]), int(row["falls"]), int(row["violations"]), int(row["fallbacks"]),
+        )  # fmt: skip
 
 
 @dataclass
@@ -45,9 +93,11 @@ class Evaluated:
     profile: str
     model: str
     method: str
-    episodes: list[EpisodeResult]
+    episodes: list[TestEpisode]
+    recorded: bool = False
+    """The episodes were read from the run's record, not run now."""
 
-    def per_pose(self, pose: int) -> list[EpisodeResult]:
+    def per_pose(self, pose: int) -> list[TestEpisode]:
         return [e for e in self.episodes if e.pose == pose]
 
     def value(self, key: str) -> float:
@@ -103,6 +153,41 @@ def runs_under(root: Path) -> list[Path]:
     return sorted(p.parent for p in root.rglob("run.json")) if root.is_dir() else []
 
 
+def is_hardware(profile: Profile) -> bool:
+    """A plant that moves a real robot: the ``dynamixel`` plugin, or any plant class saying ``realtime = True``."""
+    plugin = profile.plant.plugin
+    return plugin == "dynamixel" or getattr(load_plugin("plants", plugin), "realtime", False) is True
+
+
+def is_dry_run(run: RunFolder, profile: Profile) -> bool:
+    """Marked in run.json by ``train --dry-run``, or set in the run's profile: torque stayed off, no results."""
+    return run.info().get("dry_run") is True or getattr(profile.plant.config, "dry_run", False) is True
+
+
+def without_dry_runs(specs: list[Spec]) -> tuple[list[Spec], list[str]]:
+    """The specs to tabulate, and the dry runs left out (by path)."""
+    kept, dry = [], []
+    for spec in specs:
+        run = RunFolder(Path(spec.target))
+        if spec.kind == "run" and is_dry_run(run, run.profile()):
+            dry.append(spec.target)
+        else:
+            kept.append(spec)
+    return kept, dry
+
+
+def guard_hardware(spec: Spec, profile: Profile) -> None:
+    """Refuse to run episodes of ``spec`` on a robot unless the user named it with --rerun-hardware.
+
+    Profiles are exempt: ``--profile NAME`` asks for that profile's plant by name."""
+    if spec.kind != "profile" and not spec.hardware and is_hardware(profile):
+        what = "run" if spec.kind == "run" else "policy file"
+        raise RunError(
+            f"{what} '{spec.target}' runs on the robot (plant '{profile.plant.plugin}'); eval re-runs it only when"
+            " it is named on the command line with --rerun-hardware (drop --rerun to show its recorded test episodes)"
+        )
+
+
 @dataclass(frozen=True)
 class Source:
     """What a Spec stands for once read: a profile and, for runs and policies, what the learner knows."""
@@ -113,15 +198,20 @@ class Source:
     policy: Policy | None = None
 
 
+def last_checkpoint(path: Path) -> Checkpoint:
+    """A run's final checkpoint, else its newest one (verified), holding at least one test pair."""
+    ckpt = load_checkpoint(path / "final") if (path / "final").is_dir() else RunFolder(path).latest_checkpoint()
+    if ckpt is None or not ckpt.metrics:
+        raise RunError(f"run '{path}' has no completed test episode yet; train it longer (or resume it) first")
+    return ckpt
+
+
 def resolve(spec: Spec) -> Source:
     if spec.kind == "run":
         path = Path(spec.target)
-        run = RunFolder(path)
-        ckpt = load_checkpoint(path / "final") if (path / "final").is_dir() else run.latest_checkpoint()
-        if ckpt is None or not ckpt.metrics:
-            raise RunError(f"run '{path}' has no completed test episode yet; train it longer (or resume it) first")
+        ckpt = last_checkpoint(path)
         learner = {k[len(LEARNER_PREFIX) :]: v for k, v in ckpt.arrays.items() if k.startswith(LEARNER_PREFIX)}
-        return Source(spec.target, run.profile(), learner_state=learner)
+        return Source(spec.target, RunFolder(path).profile(), learner_state=learner)
     if spec.kind == "policy":
         policy = read_policy(Path(spec.target))
         return Source(spec.target, policy.profile, policy=policy)
@@ -129,10 +219,29 @@ def resolve(spec: Spec) -> Source:
     return Source(profile.name, profile)
 
 
+def recorded(path: Path) -> Evaluated:
+    """A run's last greedy test pair as its checkpoint records it; no plant, controller or learner is built."""
+    ckpt = last_checkpoint(path)
+    pair = ckpt.metrics[-2:]
+    try:
+        if [row["pose"] for row in pair] != list(POSE_NAMES):
+            raise ValueError(f"the last two rows are {[row['pose'] for row in pair]}, not a sitting/standing pair")
+        episodes = [TestEpisode.from_metrics(row) for row in pair]
+    except (KeyError, ValueError) as exc:
+        raise RunError(f"run '{path}': its metrics.csv holds no readable test pair ({exc})") from exc
+    profile = RunFolder(path).profile()
+    return Evaluated(str(path), profile.name, model_label(profile), method_label(profile), episodes, recorded=True)
+
+
 def evaluate(spec: Spec, episodes: int = 1, save_dir: str | None = None) -> Evaluated:
-    """Greedy episodes (``episodes`` from each start pose): no exploration, no learning."""
+    """Greedy episodes (``episodes`` from each start pose): no exploration, no learning.
+
+    A run without ``rerun`` is read from its record instead (one test pair)."""
+    if spec.kind == "run" and not spec.rerun:
+        return recorded(Path(spec.target))
     source = resolve(spec)
     profile = source.profile
+    guard_hardware(spec, profile)
     loop = build_loop(profile)
     try:
         if loop.learner is not None:
@@ -149,9 +258,8 @@ def evaluate(spec: Spec, episodes: int = 1, save_dir: str | None = None) -> Eval
         loop.plant.close()
     if save_dir is not None:
         save_trajectories(Path(save_dir), source.label, results)
-    for r in results:
-        r.trajectory = None
-    return Evaluated(source.label, profile.name, model_label(profile), method_label(profile), results)
+    tests = [TestEpisode.from_result(r) for r in results]
+    return Evaluated(source.label, profile.name, model_label(profile), method_label(profile), tests)
 
 
 def save_trajectories(folder: Path, label: str, results: list[EpisodeResult]) -> None:
@@ -168,20 +276,21 @@ def save_trajectories(folder: Path, label: str, results: list[EpisodeResult]) ->
 
 
 def evaluate_all(specs: list[Spec], episodes: int, save_dir: str | None, jobs: int) -> list[Evaluated]:
-    """Evaluate independent sources, in parallel processes when ``jobs`` > 1 (never with a real robot)."""
-    if jobs <= 1 or len(specs) <= 1 or any(_on_hardware(s) for s in specs):
+    """Evaluate independent sources: records in this process, episodes in parallel processes when ``jobs`` > 1
+    (never on a robot: it has one port). Every hardware refusal comes before any episode runs."""
+    live = [s for s in specs if s.kind != "run" or s.rerun]
+    on_hardware = False
+    for spec in live:
+        profile = RunFolder(Path(spec.target)).profile() if spec.kind == "run" else resolve(spec).profile
+        guard_hardware(spec, profile)
+        on_hardware = on_hardware or is_hardware(profile)
+    if jobs <= 1 or len(live) <= 1 or on_hardware:
         return [evaluate(s, episodes, save_dir) for s in specs]
     context = multiprocessing.get_context("spawn")
-    with ProcessPoolExecutor(max_workers=min(jobs, len(specs)), mp_context=context) as pool:
-        return list(pool.map(evaluate, specs, [episodes] * len(specs), [save_dir] * len(specs)))
-
-
-def _on_hardware(spec: Spec) -> bool:
-    """A real-time plant has one robot and one port: its episodes must not run in parallel."""
-    from mpmlctl.registry import load_plugin
-
-    profile = RunFolder(Path(spec.target)).profile() if spec.kind == "run" else resolve(spec).profile
-    return bool(getattr(load_plugin("plants", profile.plant.plugin), "realtime", False))
+    with ProcessPoolExecutor(max_workers=min(jobs, len(live)), mp_context=context) as pool:
+        results = pool.map(evaluate, live, [episodes] * len(live), [save_dir] * len(live))
+        done = dict(zip(map(id, live), results, strict=True))
+    return [done[id(s)] if id(s) in done else evaluate(s) for s in specs]
 
 
 @dataclass

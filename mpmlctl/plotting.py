@@ -1,16 +1,22 @@
 """The paper's figures from run folders, drawn headless with matplotlib.
 
-- ``learning_curves.png`` (Fig. 3): L^u, L^l, E^u, E^l and squats of the greedy test episodes against
-  learning steps, mean and 95% band over the runs of each profile, the nominal controller dashed.
+- ``learning_curves.png`` (Fig. 3): L^u, L^l, E^u, E^l and squats of the recorded greedy test episodes
+  against learning steps, mean and 95% band over the runs of each profile, the nominal controller dashed.
 - ``root_height.png`` (Fig. 5): root height of a greedy episode from the sitting start after learning,
-  with the setpoints.
-- ``knee_control.png`` (Fig. 7): the knee voltage applied after learning, its learned part, and the
-  NMPC knee voltage on the idealized model.
+  with the setpoints and the nominal controller on each plant.
+- ``knee_control.png`` (Fig. 7): the knee voltage applied after learning, its learned part (on its own
+  axis), and the NMPC knee voltage on the idealized model.
+
+Learning curves are the runs' records. Root height, knee control and the nominal lines need whole
+trajectories, which runs do not record: they come from greedy episodes simulated on the run's plant.
+A hardware run is never re-run: it has learning curves only, without a nominal line.
 """
 
 from __future__ import annotations
 
+import functools
 from collections import defaultdict
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -19,19 +25,57 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
+from matplotlib.figure import Figure
 
 from mpmlctl.episode import TRAJECTORY_COLUMNS, EpisodeResult
-from mpmlctl.evaluation import Spec, ci95_half_width, resolve
+from mpmlctl.errors import RunError
+from mpmlctl.evaluation import Spec, ci95_half_width, is_dry_run, is_hardware, model_label, resolve
 from mpmlctl.leo.friction import NoFriction
 from mpmlctl.profiles import PluginSection, Profile
 from mpmlctl.runs import RunFolder, read_csv
-from mpmlctl.training import build_loop
+from mpmlctl.training import POSES, build_loop
 
-CURVES = (("L_u", "$L^u$"), ("L_l", "$L^l$"), ("E_u", "$E^u$"), ("E_l", "$E^l$"), ("squats", "squats"))
+CURVES = (
+    ("L_u", "$L^u$: cost from sitting\nto upper setpoint"),
+    ("L_l", "$L^l$: cost from standing\nto lower setpoint"),
+    ("E_u", "$E^u$: mismatch (rad) from\nsitting to upper setpoint"),
+    ("E_l", "$E^l$: mismatch (rad) from\nstanding to lower setpoint"),
+    ("squats", "squats per episode\n(mean of the pair)"),
+)
+COUNTS = ("squats",)
+"""Panels that count: their axes start at 0."""
 COLUMN = {name: i for i, name in enumerate(TRAJECTORY_COLUMNS)}
+NOMINAL_STYLES = ("--", "-.", (0, (1, 1)), (0, (5, 1, 1, 1, 1, 1)))
+"""One line style per plant for the nominal controller (black), dotted grey is taken by the setpoints."""
+
+
+@dataclass(frozen=True)
+class PlotRun:
+    path: Path
+    profile: Profile
+    hardware: bool
+
+    @property
+    def name(self) -> str:
+        return self.profile.name
+
+
+def read_runs(paths: list[Path]) -> tuple[list[PlotRun], list[Path]]:
+    """The runs to draw, and the dry runs left out (they have no results)."""
+    runs, dry = [], []
+    for path in paths:
+        folder = RunFolder(path)
+        profile = folder.profile()
+        if is_dry_run(folder, profile):
+            dry.append(path)
+        else:
+            runs.append(PlotRun(path, profile, is_hardware(profile)))
+    return runs, dry
 
 
 def _greedy(profile: Profile, learner_state: dict[str, np.ndarray] | None, pose: int) -> EpisodeResult:
+    if is_hardware(profile):  # callers leave hardware out; this keeps a figure from ever moving a robot
+        raise RunError(f"profile '{profile.name}' runs on a robot; figures never re-run hardware")
     loop = build_loop(profile)
     try:
         if loop.learner is not None and learner_state is not None:
@@ -53,6 +97,10 @@ def nominal_profile(profile: Profile, idealized: bool = False) -> Profile:
     return profile.model_copy(update=update)
 
 
+def plant_label(profile: Profile) -> str:
+    return f"{profile.plant.plugin} plant, {model_label(profile)} model"
+
+
 def _series(rows: list[dict[str, str]], key: str, pose: str) -> tuple[np.ndarray, np.ndarray]:
     picked = [r for r in rows if r["pose"] == pose] if key[-2:] in ("_u", "_l") else rows[::2]
     if key == "squats":
@@ -71,100 +119,144 @@ def _band(values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return mean, np.array([ci95_half_width(column) for column in values.T])
 
 
-def learning_curves(runs: list[Path], out: Path) -> Path:
+def draw_learning_curves(runs: list[PlotRun]) -> Figure | None:
+    """Fig. 3 from the runs' metrics.csv; None if no run has a test episode yet."""
     groups: dict[str, list[list[dict[str, str]]]] = defaultdict(list)
-    profiles: dict[str, Profile] = {}
+    profiles: dict[str, PlotRun] = {}
     for run in runs:
-        rows = read_csv(run / "metrics.csv")
-        if rows:
-            name = str(RunFolder(run).info()["profile"])
-            groups[name].append(rows)
-            profiles.setdefault(name, RunFolder(run).profile())
-    fig, axes = plt.subplots(len(CURVES), 1, figsize=(7, 2.1 * len(CURVES)), sharex=True)
+        rows = read_csv(run.path / "metrics.csv")
+        if len(rows) >= 2:
+            groups[run.name].append(rows)
+            profiles.setdefault(run.name, run)
+    if not groups:
+        return None
+    fig, axes = plt.subplots(len(CURVES), 1, figsize=(9, 2.1 * len(CURVES)), sharex=True, layout="constrained")
     for index, (name, members) in enumerate(sorted(groups.items())):
         color = f"C{index}"
-        nominal = [_greedy(nominal_profile(profiles[name]), None, pose) for pose in (0, 1)]
-        for ax, (key, label) in zip(axes, CURVES, strict=True):
+        first = profiles[name]
+        nominal = None if first.hardware else [_greedy(nominal_profile(first.profile), None, pose) for pose in POSES]
+        for ax, (key, _) in zip(axes, CURVES, strict=True):
             pose = "standing" if key.endswith("_l") else "sitting"
             series = [_series(rows, key, pose) for rows in members]
-            n = min(len(s[0]) for s in series)
-            steps = series[0][0][:n]
-            mean, half = _band(np.array([s[1][:n] for s in series]))
+            steps = functools.reduce(np.intersect1d, [s[0] for s in series])  # test steps every run has
+            mean, half = _band(np.array([s[1][np.isin(s[0], steps)] for s in series]))
             runs_text = "1 run" if len(members) == 1 else f"{len(members)} runs"
-            ax.plot(steps, mean, color=color, label=f"{name} ({runs_text})")
+            marker = "o" if len(steps) == 1 else None  # a single test pair is a point, not a line
+            ax.plot(steps, mean, color=color, marker=marker, clip_on=False, label=f"{name} ({runs_text})")
             ax.fill_between(steps, np.maximum(mean - half, 0.0), mean + half, color=color, alpha=0.25, linewidth=0)
-            ref = {
-                "L_u": nominal[0].cost_to_switch,
-                "L_l": nominal[1].cost_to_switch,
-                "E_u": nominal[0].mismatch_to_switch,
-                "E_l": nominal[1].mismatch_to_switch,
-                "squats": (nominal[0].squats + nominal[1].squats) / 2,
-            }[key]
-            ax.axhline(ref, color=color, linestyle="--", linewidth=1)
-            ax.set_ylabel(label)
-            ax.grid(alpha=0.3)
-    axes[0].legend(fontsize=8, loc="upper right")
-    axes[0].set_title("Greedy test episodes (dashed: nominal controller alone)")
+            if nominal is not None:
+                ref = {
+                    "L_u": nominal[0].cost_to_switch,
+                    "L_l": nominal[1].cost_to_switch,
+                    "E_u": nominal[0].mismatch_to_switch,
+                    "E_l": nominal[1].mismatch_to_switch,
+                    "squats": (nominal[0].squats + nominal[1].squats) / 2,
+                }[key]
+                ax.axhline(ref, color=color, linestyle="--", linewidth=1)
+    for ax, (key, label) in zip(axes, CURVES, strict=True):
+        ax.set_ylabel(label, fontsize=9)
+        ax.grid(alpha=0.3)
+        if key in COUNTS:
+            count_axis(ax)
+    fig.legend(*axes[0].get_legend_handles_labels(), loc="outside right upper", fontsize=8)
+    fig.suptitle(
+        "Greedy test episodes: mean over runs, band 95% CI where a profile has 2+ runs\n"
+        "(dashed: nominal controller alone on the same plant; none for hardware runs)",
+        fontsize=10,
+    )
     axes[-1].set_xlabel("learning steps")
-    return _save(fig, out / "learning_curves.png")
+    return fig
 
 
-def root_height(runs: list[Path], out: Path) -> Path:
-    fig, ax = plt.subplots(figsize=(8, 3.5))
-    first = RunFolder(runs[0]).profile()
-    base = _greedy(nominal_profile(first), None, 0).trajectory or []
-    by_profile: dict[str, list[Path]] = defaultdict(list)
-    for run in runs:
-        by_profile[str(RunFolder(run).info()["profile"])].append(run)
+def draw_root_height(runs: list[PlotRun]) -> Figure | None:
+    """Fig. 5 for up to 4 simulated runs; None if every run is on hardware."""
+    simulated = [run for run in runs if not run.hardware]
+    if not simulated:
+        return None
+    fig, ax = plt.subplots(figsize=(10, 3.8), layout="constrained")
+    by_profile: dict[str, list[PlotRun]] = defaultdict(list)
+    for run in simulated:
+        by_profile[run.name].append(run)
     shown = [run for rank in range(2) for _, group in sorted(by_profile.items()) for run in group[rank : rank + 1]]
+    plants: dict[str, Profile] = {}
     for i, run in enumerate(shown[:4]):  # the first run of every profile, then their second runs
-        source = resolve(Spec("run", str(run)))
-        profile, state = source.profile, source.learner_state
-        traj = np.array(_greedy(profile, state, 0).trajectory or [])
-        ax.plot(traj[:, COLUMN["time"]], traj[:, COLUMN["h"]], color=f"C{i}", label=f"{profile.name} {run.name}")
-    base_arr = np.array(base)
-    ax.plot(base_arr[:, COLUMN["time"]], base_arr[:, COLUMN["h"]], "k--", linewidth=1, label="nominal controller")
-    for h in (first.task.h_low, first.task.h_high):
+        source = resolve(Spec("run", str(run.path)))
+        traj = np.array(_greedy(source.profile, source.learner_state, 0).trajectory or [])
+        ax.plot(traj[:, COLUMN["time"]], traj[:, COLUMN["h"]], color=f"C{i}", label=f"{run.name} {run.path.name}")
+        plants.setdefault(run.profile.plant.model_dump_json(), run.profile)
+    for style, profile in zip(NOMINAL_STYLES, plants.values(), strict=False):
+        base = np.array(_greedy(nominal_profile(profile), None, 0).trajectory or [])
+        label = f"nominal controller ({plant_label(profile)})"
+        ax.plot(base[:, COLUMN["time"]], base[:, COLUMN["h"]], color="k", linestyle=style, linewidth=1, label=label)
+    task = shown[0].profile.task
+    for h in (task.h_low, task.h_high):
         ax.axhline(h, color="grey", linestyle=":", linewidth=1)
     ax.set_xlabel("time (s)")
     ax.set_ylabel("root height h (m)")
     ax.set_title("Root height after learning, greedy episode from the sitting start (dotted: setpoints)")
-    ax.legend(fontsize=8)
+    ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0)
     ax.grid(alpha=0.3)
-    return _save(fig, out / "root_height.png")
+    return fig
 
 
-def knee_control(runs: list[Path], out: Path) -> Path:
-    """One panel per profile (its first run): applied knee voltage, its learned part, and idealized NMPC."""
-    firsts: dict[str, Path] = {}
+def draw_knee_control(runs: list[PlotRun]) -> Figure | None:
+    """Fig. 7, one panel per profile (its first simulated run); None if every run is on hardware."""
+    firsts: dict[str, PlotRun] = {}
     for run in runs:
-        firsts.setdefault(str(RunFolder(run).info()["profile"]), run)
-    fig, axes = plt.subplots(len(firsts), 1, figsize=(8, 3.2 * len(firsts)), sharex=True, squeeze=False)
+        if not run.hardware:
+            firsts.setdefault(run.name, run)
+    if not firsts:
+        return None
+    fig, axes = plt.subplots(
+        len(firsts), 1, figsize=(10, 3.2 * len(firsts)), sharex=True, squeeze=False, layout="constrained"
+    )
     for ax, (name, run) in zip(axes[:, 0], sorted(firsts.items()), strict=True):
-        source = resolve(Spec("run", str(run)))
-        profile, state = source.profile, source.learner_state
-        learned = np.array(_greedy(profile, state, 0).trajectory or [])
-        ideal = np.array(_greedy(nominal_profile(profile, idealized=True), None, 0).trajectory or [])
-        ax.plot(learned[:, COLUMN["time"]], learned[:, COLUMN["u_knee"]], label=f"{name}: applied knee voltage")
-        ax.plot(learned[:, COLUMN["time"]], learned[:, COLUMN["u_rl_knee"]], label="learned compensation")
+        source = resolve(Spec("run", str(run.path)))
+        learned = np.array(_greedy(source.profile, source.learner_state, 0).trajectory or [])
+        ideal = np.array(_greedy(nominal_profile(source.profile, idealized=True), None, 0).trajectory or [])
+        time = learned[:, COLUMN["time"]]
+        ax.plot(time, learned[:, COLUMN["u_knee"]], color="C0", label="applied knee voltage (left axis)")
         ax.plot(
             ideal[:, COLUMN["time"]],
             ideal[:, COLUMN["u_nmpc_knee"]],
             "k--",
             linewidth=1,
-            label="NMPC on the idealized model",
+            label="NMPC on the idealized model (left axis)",
         )
+        ax.set_title(f"{name} ({run.path.name})", fontsize=9)
         ax.set_ylabel("knee voltage (V)")
-        ax.legend(fontsize=8, loc="upper right")
         ax.grid(alpha=0.3)
-    axes[0, 0].set_title("Knee control after learning, greedy episode from the sitting start")
+        # the compensation is a few tenths of a volt at most: on the 0-5 V scale it would be a flat line
+        compensation = learned[:, COLUMN["u_rl_knee"]]
+        right = ax.twinx()
+        right.plot(time, compensation, color="C1", label="learned compensation (right axis)")
+        limit = 1.1 * max(float(np.abs(compensation).max(initial=0.0)), 1e-3)
+        right.set_ylim(-limit, limit)
+        right.set_ylabel("learned compensation (V)", color="C1")
+        right.tick_params(axis="y", colors="C1")
+    (left_handles, left_labels), (right_handles, right_labels) = (a.get_legend_handles_labels() for a in (ax, right))
+    fig.legend(
+        left_handles + right_handles, left_labels + right_labels, loc="outside lower center", ncols=3, fontsize=8
+    )
+    fig.suptitle("Knee control after learning, greedy episode from the sitting start", fontsize=10)
     axes[-1, 0].set_xlabel("time (s)")
-    return _save(fig, out / "knee_control.png")
+    return fig
 
 
-def _save(fig: Any, path: Path) -> Path:
+FIGURES = {
+    "learning_curves.png": draw_learning_curves,
+    "root_height.png": draw_root_height,
+    "knee_control.png": draw_knee_control,
+}
+
+
+def count_axis(ax: Any) -> None:
+    """A count never goes below 0, and all-zero counts still get a readable 0-1 scale."""
+    ax.set_ylim(0.0, max(ax.get_ylim()[1], 1.0))
+
+
+def save_figure(fig: Any, path: Path) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
-    fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
     return path

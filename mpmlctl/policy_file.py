@@ -74,15 +74,29 @@ def write_policy(path: Path, profile: Profile, arrays: Arrays, source: str) -> i
     return len(data)
 
 
+ZIP_MAGIC = b"PK\x03\x04"
+"""Every .npz archive starts with a zip local file header."""
+
+
+def _not_a_policy(path: Path) -> RunError:
+    hint = f"; to evaluate a profile, use --profile {path}" if path.suffix == ".toml" else ""
+    return RunError(f"'{path}' is not a policy file (policy files are .npz archives written by 'mpmlctl export'){hint}")
+
+
 def read_policy(path: Path) -> Policy:
     """Read and verify a policy file; any damage is a RunError, nothing is half-loaded."""
     try:
+        with path.open("rb") as handle:
+            if handle.read(len(ZIP_MAGIC)) != ZIP_MAGIC:
+                raise _not_a_policy(path)
         with np.load(path, allow_pickle=False) as npz:
             entries = {k: np.array(npz[k]) for k in npz.files}
     except FileNotFoundError:
         raise RunError(f"policy file '{path}' does not exist") from None
     except (zipfile.BadZipFile, ValueError, OSError, EOFError, KeyError) as exc:
-        raise RunError(f"'{path}' is not a readable policy file (truncated or corrupted: {exc})") from exc
+        # numpy's words for an object array invite loading it with pickle: never repeat them
+        detail = "it holds object arrays, which are never loaded" if "pickle" in str(exc) else str(exc)
+        raise RunError(f"'{path}' is not a readable policy file (truncated or corrupted: {detail})") from exc
     try:
         meta = json.loads(entries.pop("meta").tobytes())
         toml = entries.pop("profile").tobytes()
@@ -97,7 +111,10 @@ def read_policy(path: Path) -> Policy:
     arrays = {k[len(POLICY_PREFIX) :]: v for k, v in entries.items() if k.startswith(POLICY_PREFIX)}
     if _digest(arrays, toml) != meta.get("sha256"):
         raise RunError(f"'{path}': checksum mismatch; the policy file is corrupted")
-    raw = tomllib.loads(toml.decode())
+    try:
+        raw = tomllib.loads(toml.decode("utf-8"))
+    except (UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
+        raise RunError(f"'{path}': its embedded profile is not UTF-8 TOML ({exc}); export the run again") from None
     profile = profile_from_dict(raw, str(meta.get("profile", path.stem)), f"{path} (profile snapshot)")
     return Policy(profile, arrays, meta)
 

@@ -13,9 +13,11 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
+from matplotlib.figure import Figure
 
 from mpmlctl.evaluation import Cell as Stat
 from mpmlctl.evaluation import cell as stat
+from mpmlctl.plotting import count_axis, save_figure
 from mpmlctl.runs import read_csv
 from mpmlctl.sweep import SIGMA_KEY, load_status, load_sweep
 
@@ -64,7 +66,11 @@ def summarize(folder: Path) -> list[GridPoint]:
 
 
 def figure(points: list[GridPoint], path: Path) -> Path:
-    fig, axes = plt.subplots(2, 1, figsize=(6.5, 6), sharex=True)
+    return save_figure(draw_figure(points), path)
+
+
+def draw_figure(points: list[GridPoint]) -> Figure:
+    fig, axes = plt.subplots(2, 1, figsize=(8, 6), sharex=True, layout="constrained")
     learners = sorted({p.learner for p in points})
     for i, learner in enumerate(learners):
         mine = sorted((p for p in points if p.learner == learner and not math.isnan(p.sigma)), key=lambda p: p.sigma)
@@ -76,18 +82,27 @@ def figure(points: list[GridPoint], path: Path) -> Path:
             mean = np.array([c.mean for c in cells])
             half = np.nan_to_num(np.array([c.half_width for c in cells]))
             style = ("-", "--", ":", "-.")[i % 4]  # identical curves stay visible on top of each other
-            ax.plot(sigma, mean, marker="osD^"[i % 4], linestyle=style, color=f"C{i}", label=learner.upper())
+            ax.plot(
+                sigma, mean, marker="osD^"[i % 4], linestyle=style, color=f"C{i}", label=learner.upper(), clip_on=False
+            )
             ax.fill_between(sigma, np.maximum(mean - half, 0), mean + half, color=f"C{i}", alpha=0.2, linewidth=0)
-    for ax, label in zip(axes, ("falls", "constraint violations"), strict=True):
+    for ax, label in zip(axes, ("falls", "NMPC constraint violations"), strict=True):
         ax.set_xscale("log")
-        ax.set_ylabel(f"{label}\n(sum over learning)")
+        ax.set_ylabel(f"{label} (count,\nsum over learning episodes)", fontsize=9)
+        count_axis(ax)
         ax.grid(alpha=0.3, which="both")
     if axes[0].lines:
-        axes[0].legend()
-    axes[0].set_title("Safety during learning (mean and 95% CI over seeds)")
+        fig.legend(*axes[0].get_legend_handles_labels(), loc="outside right upper")
+    axes[0].set_title(f"Safety during learning ({_shown(points)})", fontsize=10)
     axes[1].set_xlabel("exploration noise σ (fraction of 10.7745 V)")
-    fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+    return fig
+
+
+def _shown(points: list[GridPoint]) -> str:
+    """What the curves are: a confidence interval needs two seeds or more."""
+    seeds = sorted({p.seeds_done for p in points if p.seeds_done > 0})
+    if not seeds or seeds[-1] < 2:
+        return "one seed per point: its values, no confidence interval"
+    counts = str(seeds[0]) if len(seeds) == 1 else f"{seeds[0]}-{seeds[-1]}"
+    one = ", no interval where there is one seed" if seeds[0] < 2 else ""
+    return f"mean and 95% CI over {counts} seeds{one}"

@@ -6,6 +6,7 @@ import csv
 import math
 import os
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 import typer
@@ -23,10 +24,10 @@ from mpmlctl.evaluation import (
     runs_under,
     spec_for_path,
     table,
+    without_dry_runs,
 )
 from mpmlctl.paper import TABLE_I
 from mpmlctl.policy_file import write_policy
-from mpmlctl.training import build_loop
 
 DEFAULT_PROFILES = ("ideal-nmpc", "sim-nmpc")
 SCALE = {"L_u": 10.0, "L_l": 10.0, "rmse": 1e4}
@@ -43,17 +44,34 @@ HEADERS = {
 PAPER_KEYS = {"L_u": "cost_up", "L_l": "cost_low", "squats": "squats", "rmse": "rmse"}
 
 
-def _specs(targets: list[Path], profiles: list[str], overrides: list[str]) -> list[Spec]:
+def _specs(targets: list[Path], profiles: list[str], overrides: list[str], rerun: bool, hardware: bool) -> list[Spec]:
+    """What to evaluate; only a target named on the command line may be re-run on hardware."""
     specs = [Spec("profile", p, tuple(overrides)) for p in profiles]
     for target in targets:
         found = runs_under(target) if target.is_dir() and not (target / "run.json").is_file() else []
-        specs.extend(Spec("run", str(p)) for p in found) if found else specs.append(spec_for_path(target))
+        if found:
+            specs.extend(Spec("run", str(p), rerun=rerun) for p in found)
+        else:
+            specs.append(replace(spec_for_path(target), rerun=rerun, hardware=hardware))
     if not specs:
         found = runs_under(Path("runs"))
-        specs = [Spec("run", str(p)) for p in found] or [Spec("profile", p) for p in DEFAULT_PROFILES]
+        specs = [Spec("run", str(p), rerun=rerun) for p in found] or [Spec("profile", p) for p in DEFAULT_PROFILES]
     if overrides and not profiles:
         raise ConfigError("--set applies to --profile evaluations only; a run is evaluated with its own profile")
     return specs
+
+
+def writable_folder(path: Path, option: str) -> Path:
+    """Create the output folder ``path`` (and its parents), or say in one line why it cannot be one."""
+    if path.exists() and not path.is_dir():
+        raise RunError(f"{option} '{path}' is a file, not a folder; give a folder for the output")
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise RunError(f"{option} '{path}': cannot create the folder ({exc.strerror}); choose another one") from None
+    if not os.access(path, os.W_OK | os.X_OK):
+        raise RunError(f"{option} '{path}': the folder is not writable; choose another one")
+    return path
 
 
 def _format(row: TableRow, key: str, paper: bool) -> str:
@@ -69,14 +87,23 @@ def _format(row: TableRow, key: str, paper: bool) -> str:
         if c.unreached:
             text += "*"
     if paper and key in PAPER_KEYS:
-        ref = TABLE_I.get((row.model, row.method))
-        value = getattr(ref, PAPER_KEYS[key]) if ref else None
+        value = _paper_values(row).get(key)
         text += f" [dim]({value * scale:.1f})[/dim]" if value is not None else " [dim](-)[/dim]"
     return text
 
 
-def _print_table(rows: list[TableRow], paper: bool) -> None:
-    t = Table(title="Table I: greedy test episodes" + (" (paper's values in brackets)" if paper else ""))
+def _paper_values(row: TableRow) -> dict[str, float | None]:
+    """The paper's Table I values of the row's model and method, unscaled; empty when the paper has no such row."""
+    ref = TABLE_I.get((row.model, row.method))
+    return {key: getattr(ref, field) for key, field in PAPER_KEYS.items()} if ref else {}
+
+
+def _print_table(rows: list[TableRow], paper: bool, recorded: bool, dry_runs: list[str]) -> None:
+    t = Table(
+        title="Table I: greedy test episodes" + (" (paper's values in brackets)" if paper else ""),
+        caption="L^u, E^u: cost and mismatch from the sitting start until the upper setpoint;"
+        " L^l, E^l: from the standing start until the lower setpoint",
+    )
     t.add_column("model")
     t.add_column("method")
     t.add_column("profile")
@@ -90,9 +117,19 @@ def _print_table(rows: list[TableRow], paper: bool) -> None:
         last_model = row.model
         t.add_row(row.model, row.method, row.profile, str(row.runs), *(_format(row, k, paper) for k in COLUMNS))
     console.print(t)
-    if any(r.cells["L_u"].unreached or r.cells["L_l"].unreached for r in rows):
+    cells = [c for r in rows for c in r.cells.values()]
+    if any(c.unreached for c in cells):
         console.print("* setpoint never reached: the sum runs over the whole 15 s episode")
-    console.print("± is the half width of the 95% confidence interval over runs (t-distribution)")
+    if any(not math.isnan(c.mean) and not math.isnan(c.half_width) for c in cells):
+        console.print("± is the half width of the 95% confidence interval over runs (t-distribution)")
+    if recorded:
+        console.print("runs: their last recorded test pair (--rerun runs the greedy episodes again)")
+    if dry_runs:
+        console.print(_dry_note(dry_runs))
+
+
+def _dry_note(dry_runs: list[str]) -> str:
+    return f"left out {len(dry_runs)} dry run(s), which have no results: {', '.join(dry_runs)}"
 
 
 @app.command("eval")
@@ -101,18 +138,38 @@ def eval_command(
     targets: list[Path] = typer.Argument(None, help="Run folders, folders of runs, or policy files."),
     profiles: list[str] = typer.Option([], "--profile", "-p", help="Evaluate a profile as it stands (repeatable)."),
     overrides: list[str] = SET_OPTION,
-    episodes: int = typer.Option(1, "--episodes", min=1, help="Greedy episodes from each start pose."),
+    episodes: int = typer.Option(1, "--episodes", min=1, help="Greedy episodes from each start pose (re-runs)."),
+    rerun: bool = typer.Option(
+        False, "--rerun", help="Run each run's greedy episodes again on its plant instead of reading its record."
+    ),
+    rerun_hardware: bool = typer.Option(
+        False, "--rerun-hardware", help="Also re-run hardware runs named on the command line: this moves the robot."
+    ),
     jobs: int = typer.Option(os.cpu_count() or 1, "--jobs", min=1, help="Parallel processes for independent runs."),
     paper: bool = typer.Option(False, "--paper", help="Show the paper's Table I values beside each row."),
-    save_trajectories: Path | None = typer.Option(None, "--save-trajectories", help="Write each episode as CSV here."),
+    save_trajectories: Path | None = typer.Option(
+        None, "--save-trajectories", help="Write each episode as CSV here (needs --rerun for runs)."
+    ),
     json_out: bool = JSON_OPTION,
     csv_out: bool = typer.Option(False, "--csv", help="Print CSV instead of a table."),
 ) -> None:
-    """Greedy test episodes (no exploration, no learning) from both start poses, as the paper's Table I."""
+    """Greedy test episodes (no exploration, no learning) from both start poses, as the paper's Table I.
+
+    A run shows its recorded final test pair; --rerun runs it again (hardware only with --rerun-hardware)."""
     if json_out and csv_out:
         raise ConfigError("choose one of --json and --csv")
-    specs = _specs(list(targets or []), profiles, overrides)
-    save = str(save_trajectories) if save_trajectories else None
+    rerun = rerun or rerun_hardware
+    specs, dry_runs = without_dry_runs(_specs(list(targets or []), profiles, overrides, rerun, rerun_hardware))
+    if not specs:
+        raise RunError(f"nothing to evaluate: {_dry_note(dry_runs)}")
+    records = [s.target for s in specs if s.kind == "run" and not s.rerun]
+    if records and save_trajectories is not None:
+        raise ConfigError(
+            f"--save-trajectories records new episodes, and '{records[0]}' is shown from its record: add --rerun"
+        )
+    if records and episodes > 1:
+        raise ConfigError(f"--episodes {episodes}: '{records[0]}' records one test pair; add --rerun to run more")
+    save = str(writable_folder(save_trajectories, "--save-trajectories")) if save_trajectories else None
     if json_out or csv_out:
         results = evaluate_all(specs, episodes, save, jobs)
     else:
@@ -122,10 +179,11 @@ def eval_command(
     if json_out:
         print_json(
             {
-                "rows": [row_dict(r) for r in rows],
+                "rows": [{**row_dict(r), **({"paper": _paper_values(r) or None} if paper else {})} for r in rows],
                 "episodes": [
                     {
                         "source": e.label,
+                        "recorded": e.recorded,
                         "pose": ep.pose,
                         "switches": ep.switches,
                         "switch_times": ep.switch_times,
@@ -140,6 +198,7 @@ def eval_command(
                     for e in results
                     for ep in e.episodes
                 ],
+                "skipped_dry_runs": dry_runs,
             }
         )
     elif csv_out:
@@ -147,8 +206,10 @@ def eval_command(
         writer = csv.DictWriter(sys.stdout, fieldnames=list(dicts[0]), lineterminator="\n")
         writer.writeheader()
         writer.writerows(dicts)
+        if dry_runs:
+            typer.echo(_dry_note(dry_runs), err=True)
     else:
-        _print_table(rows, paper)
+        _print_table(rows, paper, bool(records), dry_runs)
 
 
 @app.command("export")
@@ -161,17 +222,19 @@ def export_command(
     spec = spec_for_path(run)
     if spec.kind != "run":
         raise RunError(f"'{run}' is not a run folder; export takes a folder made by 'mpmlctl train'")
+    if output.is_dir():
+        raise RunError(f"-o '{output}' is a folder; give a file name, for example {output / (run.name + '.policy')}")
+    writable_folder(output.parent, "-o")
     source = resolve(spec)
     profile, state = source.profile, source.learner_state
     if profile.learner is None or state is None:
         raise RunError(f"run '{run}' has no learner to export")
-    loop = build_loop(profile)
+    learner = profile.learner.build("learners")  # the actor is all a policy needs: no plant, no robot
+    if not hasattr(learner, "policy_arrays"):
+        raise RunError(f"learner plugin '{profile.learner.plugin}' cannot export a policy")
+    learner.restore(state)
     try:
-        learner = loop.learner
-        if learner is None or not hasattr(learner, "policy_arrays"):
-            raise RunError(f"learner plugin '{profile.learner.plugin}' cannot export a policy")
-        learner.restore(state)
         size = write_policy(output, profile, learner.policy_arrays(), str(run))
-    finally:
-        loop.plant.close()
+    except OSError as exc:
+        raise RunError(f"-o '{output}': cannot write the policy file ({exc.strerror}); choose another -o") from None
     console.print(f"wrote {output} ({size / 1e6:.2f} MB)")

@@ -7,6 +7,7 @@ from pathlib import Path
 import typer
 
 from mpmlctl.cli.app import app, command, console
+from mpmlctl.cli.evaluate import writable_folder
 from mpmlctl.errors import RunError
 from mpmlctl.evaluation import runs_under
 
@@ -17,17 +18,25 @@ def plot_command(
     runs: list[Path] = typer.Argument(..., help="Run folders (or folders holding runs)."),
     out: Path = typer.Option(Path("figures"), "-o", "--out", help="Folder for the PNG files."),
 ) -> None:
-    """Draw learning curves (Fig. 3), root-height trajectories (Fig. 5) and knee control (Fig. 7)."""
+    """Draw learning curves (Fig. 3), root-height trajectories (Fig. 5) and knee control (Fig. 7).
+
+    Hardware runs are never re-run: they appear in the learning curves, from their records, only."""
     from mpmlctl import plotting
 
     found = [r for target in runs for r in (runs_under(target) if target.is_dir() else [])]
     if not found:
         raise RunError(f"no run folders under {', '.join(map(str, runs))}; give folders made by 'mpmlctl train'")
-    with console.status("drawing"):
-        paths = [
-            plotting.learning_curves(found, out),
-            plotting.root_height(found, out),
-            plotting.knee_control(found, out),
-        ]
-    for path in paths:
-        console.print(f"wrote {path}")
+    writable_folder(out, "-o")
+    chosen, dry = plotting.read_runs(found)
+    if dry:
+        console.print(f"left out {len(dry)} dry run(s), which have no results: {', '.join(map(str, dry))}")
+    hardware = [str(r.path) for r in chosen if r.hardware]
+    if hardware:
+        console.print(f"hardware runs appear in the learning curves only (never re-run): {', '.join(hardware)}")
+    for name, draw in plotting.FIGURES.items():
+        with console.status(f"drawing {name}"):
+            fig = draw(chosen)
+        if fig is None:
+            console.print(f"{name}: not drawn, no simulated run with a test episode to draw it from")
+        else:
+            console.print(f"wrote {plotting.save_figure(fig, out / name)}")
