@@ -8,6 +8,7 @@ import subprocess
 import sys
 from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -15,6 +16,7 @@ from typer.testing import CliRunner
 
 from mpmlctl.cli import app
 from mpmlctl.policy_file import POLICY_PREFIX, _digest
+from mpmlctl.profiles import PluginSection
 
 
 @pytest.fixture(scope="module")
@@ -32,17 +34,19 @@ def trained(tmp_path_factory: pytest.TempPathFactory, fast_learner_toml: str) ->
     return run, policy
 
 
-def episodes(runner: CliRunner, target: Path) -> list[dict[str, object]]:
-    result = runner.invoke(app, ["eval", str(target), "--json", "--jobs", "1"])
+def episodes(runner: CliRunner, target: Path, *args: str, drop: tuple[str, ...] = ()) -> list[dict[str, object]]:
+    result = runner.invoke(app, ["eval", str(target), "--json", "--jobs", "1", *args])
     assert result.exit_code == 0, result.output
     rows: list[dict[str, object]] = json.loads(result.stdout)["episodes"]
-    return [{k: v for k, v in r.items() if k != "source"} for r in rows]
+    return [{k: v for k, v in r.items() if k not in ("source", *drop)} for r in rows]
 
 
 def test_policy_file_reproduces_the_runs_own_test_episodes(trained: tuple[Path, Path], runner: CliRunner) -> None:
     run, policy = trained
     from_policy = episodes(runner, policy)
-    assert from_policy == episodes(runner, run)
+    assert from_policy == episodes(runner, run, "--rerun")
+    unrecorded = ("recorded", "switch_times")  # metrics.csv has no switch times
+    assert episodes(runner, policy, drop=unrecorded) == episodes(runner, run, drop=unrecorded)
     last = [line.split(",") for line in (run / "metrics.csv").read_text().splitlines()[-2:]]
     header = (run / "metrics.csv").read_text().splitlines()[0].split(",")
     for row, ep in zip(last, from_policy, strict=True):
@@ -84,32 +88,35 @@ def rewrite(
     target: Path,
     change: Callable[[dict[str, np.ndarray], dict[str, object]], None],
     fix_checksum: bool = True,
+    profile: bytes | None = None,
 ) -> Path:
     with np.load(policy, allow_pickle=False) as npz:
         entries = {k: np.array(npz[k]) for k in npz.files}
     meta = json.loads(entries.pop("meta").tobytes())
     arrays = {k[len(POLICY_PREFIX) :]: v for k, v in entries.items() if k.startswith(POLICY_PREFIX)}
     change(arrays, meta)
+    toml = entries["profile"].tobytes() if profile is None else profile
     if fix_checksum:
-        meta["sha256"] = _digest(arrays, entries["profile"].tobytes())
+        meta["sha256"] = _digest(arrays, toml)
     buffer = io.BytesIO()
     np.savez(
         buffer,
         meta=np.frombuffer(json.dumps(meta).encode(), np.uint8),
-        profile=entries["profile"],
+        profile=np.frombuffer(toml, np.uint8),
         **{POLICY_PREFIX + k: v for k, v in arrays.items()},
     )
     target.write_bytes(buffer.getvalue())
     return target
 
 
-def refused(runner: CliRunner, target: Path, *fragments: str) -> None:
+def refused(runner: CliRunner, target: Path, *fragments: str) -> str:
     result = runner.invoke(app, ["eval", str(target), "--jobs", "1"])
     assert result.exit_code == 2, result.output
     line = result.stderr.strip()
     assert len(line.splitlines()) == 1 and "Traceback" not in result.output
     for fragment in fragments:
         assert fragment in line, line
+    return line
 
 
 def test_truncated_policy(trained: tuple[Path, Path], tmp_path: Path, runner: CliRunner) -> None:
@@ -156,6 +163,80 @@ def test_run_without_a_test_episode(
 
 def test_neither_run_nor_policy(tmp_path: Path, runner: CliRunner) -> None:
     refused(runner, tmp_path, "neither a run folder", "nor a policy file")
-    text = tmp_path / "notes.txt"
-    text.write_text("hello")
-    refused(runner, text, "not a readable policy file")
+
+
+@pytest.mark.parametrize("name", ["notes.txt", "profile.toml", "empty.policy"])
+def test_a_file_that_is_no_policy_never_mentions_unpickling(tmp_path: Path, runner: CliRunner, name: str) -> None:
+    text = tmp_path / name
+    text.write_text("" if name == "empty.policy" else 'description = "hello"\n')
+    line = refused(runner, text, "is not a policy file", "written by 'mpmlctl export'")
+    assert "pickle" not in line.lower()
+    assert ("--profile" in line) == name.endswith(".toml")
+
+
+def no_change(arrays: dict[str, np.ndarray], meta: dict[str, object]) -> None:
+    pass
+
+
+def test_embedded_profile_that_is_not_toml(trained: tuple[Path, Path], tmp_path: Path, runner: CliRunner) -> None:
+    bad = rewrite(trained[1], tmp_path / "toml.policy", no_change, profile=b"[plant\nplugin = ")
+    refused(runner, bad, "embedded profile is not UTF-8 TOML")
+
+
+def test_embedded_profile_that_is_not_utf8(trained: tuple[Path, Path], tmp_path: Path, runner: CliRunner) -> None:
+    bad = rewrite(trained[1], tmp_path / "utf8.policy", no_change, profile=b'description = "\xff\xfe"\n')
+    refused(runner, bad, "embedded profile is not UTF-8 TOML")
+
+
+def test_object_arrays_are_never_loaded(tmp_path: Path, runner: CliRunner) -> None:
+    target = tmp_path / "objects.policy"
+    buffer = io.BytesIO()
+    np.savez(buffer, meta=np.array([{"a": 1}], dtype=object))  # a pickled entry inside a real .npz
+    target.write_bytes(buffer.getvalue())
+    line = refused(runner, target, "object arrays, which are never loaded")
+    assert "allow_pickle" not in line and "unsafe" not in line
+
+
+# -- export --------------------------------------------------------------------------------------------------------
+
+
+def export_refused(runner: CliRunner, run: Path, output: Path, *fragments: str) -> None:
+    result = runner.invoke(app, ["export", str(run), "-o", str(output)])
+    assert result.exit_code == 2, result.output
+    line = result.stderr.strip()
+    assert len(line.splitlines()) == 1 and "Traceback" not in result.output
+    for fragment in fragments:
+        assert fragment in line, line
+
+
+def test_export_creates_missing_parent_folders(trained: tuple[Path, Path], tmp_path: Path, runner: CliRunner) -> None:
+    target = tmp_path / "missing" / "dir" / "x.policy"
+    result = runner.invoke(app, ["export", str(trained[0]), "-o", str(target)])
+    assert result.exit_code == 0, result.output
+    assert target.read_bytes() == trained[1].read_bytes()
+
+
+def test_export_into_an_existing_folder(trained: tuple[Path, Path], tmp_path: Path, runner: CliRunner) -> None:
+    export_refused(runner, trained[0], tmp_path, "is a folder", "give a file name", ".policy")
+
+
+def test_export_where_nothing_can_be_written(trained: tuple[Path, Path], tmp_path: Path, runner: CliRunner) -> None:
+    export_refused(runner, trained[0], Path("/proc/x/y.policy"), "/proc/x", "cannot create")
+    a_file = tmp_path / "a-file"
+    a_file.write_text("")
+    export_refused(runner, trained[0], a_file / "y.policy", "is a file, not a folder")
+
+
+def test_export_builds_no_plant(
+    trained: tuple[Path, Path], tmp_path: Path, runner: CliRunner, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    original = PluginSection.build
+
+    def build(self: PluginSection, group: Any) -> Any:
+        assert group != "plants", "export built a plant: on a real-leo run that opens the robot's port"
+        return original(self, group)
+
+    monkeypatch.setattr(PluginSection, "build", build)
+    result = runner.invoke(app, ["export", str(trained[0]), "-o", str(tmp_path / "x.policy")])
+    assert result.exit_code == 0, result.output
+    assert (tmp_path / "x.policy").read_bytes() == trained[1].read_bytes()

@@ -1,17 +1,21 @@
-"""`mpmlctl eval` defaults and output formats, and `mpmlctl plot` on a real run."""
+"""`mpmlctl eval`: defaults, output formats, records against re-runs, hardware and dry runs; `mpmlctl plot`."""
 
 from __future__ import annotations
 
 import csv
 import io
 import json
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import pytest
 from typer.testing import CliRunner
 
 from mpmlctl.cli import app
 from mpmlctl.episode import TRAJECTORY_COLUMNS
+
+MakeRun = Callable[..., Path]
 
 
 @pytest.fixture(scope="module")
@@ -73,3 +77,129 @@ def test_episodes_per_pose(runner: CliRunner) -> None:
     result = runner.invoke(app, ["eval", "--profile", "ideal-nmpc", "--episodes", "2", "--json"])
     assert result.exit_code == 0, result.output
     assert sorted(e["pose"] for e in json.loads(result.stdout)["episodes"]) == [0, 0, 1, 1]
+
+
+# -- runs are shown from their records; a robot is never touched unless named with --rerun-hardware --------------
+
+
+def refused(runner: CliRunner, args: list[str], *fragments: str) -> str:
+    result = runner.invoke(app, args)
+    assert result.exit_code == 2, (result.exit_code, result.output)
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and "Traceback" not in result.output, result.output
+    for fragment in fragments:
+        assert fragment in lines[0], lines[0]
+    return lines[0]
+
+
+def eval_json(runner: CliRunner, *args: str) -> dict[str, Any]:
+    result = runner.invoke(app, ["eval", *args, "--json", "--jobs", "1"])
+    assert result.exit_code == 0, result.output
+    data: dict[str, Any] = json.loads(result.stdout)
+    return data
+
+
+def test_a_run_is_shown_from_its_record_without_building_a_plant(
+    runner: CliRunner, fast_runs: Path, no_plants: list[str]
+) -> None:
+    data = eval_json(runner, str(fast_runs))
+    assert no_plants == []
+    assert all(e["recorded"] for e in data["episodes"]) and len(data["episodes"]) == 4
+    for run in sorted((fast_runs / "fast").iterdir()):
+        with (run / "metrics.csv").open() as handle:
+            last = list(csv.DictReader(handle))[-2:]
+        mine = [e for e in data["episodes"] if e["source"] == str(run)]
+        assert [e["cost_to_switch"] for e in mine] == [float(last[0]["L_u"]), float(last[1]["L_l"])]
+        assert [e["switches"] for e in mine] == [int(r["switches"]) for r in last]
+
+
+def test_rerun_gives_the_recorded_numbers(runner: CliRunner, fast_runs: Path) -> None:
+    recorded, rerun = eval_json(runner, str(fast_runs)), eval_json(runner, str(fast_runs), "--rerun")
+    assert not any(e["recorded"] for e in rerun["episodes"])
+    assert recorded["rows"] == rerun["rows"]
+    keep = ("source", "pose", "switches", "cost_to_switch", "mismatch_to_switch", "reached", "rmse", "falls")
+    assert [{k: e[k] for k in keep} for e in recorded["episodes"]] == [
+        {k: e[k] for k in keep} for e in rerun["episodes"]
+    ]
+
+
+def test_a_newcomer_gets_table_i_of_a_real_leo_run_without_a_robot(
+    runner: CliRunner, tmp_path: Path, hardware_run: MakeRun, no_plants: list[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    hardware_run(tmp_path / "runs")
+    monkeypatch.chdir(tmp_path)
+    result = runner.invoke(app, ["eval", "--paper"])
+    assert result.exit_code == 0, result.output
+    assert no_plants == []
+    row = next(line for line in result.stdout.splitlines() if "real robot" in line)
+    assert "MPML" in row and "8.10" in row and "(7.9)" in row and "4.60" in row and "(4.4)" in row
+    (data,) = eval_json(runner, "--paper")["rows"]
+    assert data["model"] == "real robot" and data["L_u"] == 0.81 and data["squats"] == 3.25
+
+
+def test_a_hardware_run_is_not_re_run_unless_named_with_rerun_hardware(
+    runner: CliRunner, tmp_path: Path, hardware_run: MakeRun, no_plants: list[str], fast_runs: Path
+) -> None:
+    run = hardware_run(tmp_path / "runs")
+    refused(runner, ["eval", str(tmp_path / "runs"), "--rerun"], str(run), "--rerun-hardware")
+    refused(runner, ["eval", str(run), "--rerun"], str(run), "--rerun-hardware")
+    refused(runner, ["eval", str(tmp_path / "runs"), "--rerun-hardware"], str(run), "named on the command line")
+    refused(runner, ["eval", str(fast_runs), str(tmp_path), "--rerun"], str(run))  # refused before any episode runs
+    assert no_plants == []
+    named = runner.invoke(app, ["eval", str(run), "--rerun-hardware", "--jobs", "1"])
+    assert no_plants == ["dynamixel"] and "a 'dynamixel' plant was built" in str(named.exception)
+
+
+def test_dry_runs_are_left_out_with_a_note(
+    runner: CliRunner, tmp_path: Path, hardware_run: MakeRun, fast_runs: Path
+) -> None:
+    marked = hardware_run(tmp_path, "20260101-000001-s0", dry_run=True)
+    in_profile = hardware_run(tmp_path, "20260101-000002-s0", profile_dry=True)
+    data = eval_json(runner, str(fast_runs), str(tmp_path))
+    assert [r["profile"] for r in data["rows"]] == ["fast"] and data["skipped_dry_runs"] == [
+        str(marked),
+        str(in_profile),
+    ]
+    table = runner.invoke(app, ["eval", str(fast_runs), str(tmp_path)])
+    assert "left out 2 dry run(s)" in table.stdout
+    refused(runner, ["eval", str(tmp_path)], "nothing to evaluate", "2 dry run(s)")
+
+
+def test_trajectories_and_more_episodes_need_rerun(runner: CliRunner, fast_runs: Path, tmp_path: Path) -> None:
+    refused(runner, ["eval", str(fast_runs), "--save-trajectories", str(tmp_path / "t")], "add --rerun")
+    refused(runner, ["eval", str(fast_runs), "--episodes", "2"], "add --rerun")
+    result = runner.invoke(
+        app, ["eval", str(fast_runs), "--rerun", "--jobs", "1", "--save-trajectories", str(tmp_path / "t")]
+    )
+    assert result.exit_code == 0, result.output
+    assert len(list((tmp_path / "t").rglob("*.csv"))) == 4
+
+
+def test_save_trajectories_into_an_impossible_folder(runner: CliRunner, fast_runs: Path, tmp_path: Path) -> None:
+    refused(runner, ["eval", str(fast_runs), "--rerun", "--save-trajectories", "/proc/x"], "/proc/x", "cannot create")
+    a_file = tmp_path / "a-file"
+    a_file.write_text("")
+    refused(runner, ["eval", "-p", "ideal-nmpc", "--save-trajectories", str(a_file)], "is a file, not a folder")
+
+
+# -- what the table says -------------------------------------------------------------------------------------------
+
+
+def test_the_footer_explains_only_what_is_shown(runner: CliRunner, fast_runs: Path) -> None:
+    one = runner.invoke(app, ["eval", "--profile", "ideal-nmpc"]).stdout
+    assert "±" not in one and "confidence interval" not in one
+    two = runner.invoke(app, ["eval", str(fast_runs)]).stdout
+    assert "±" in two and "95% confidence interval" in two
+    for text in (one, two):
+        flat = " ".join(text.split())
+        assert "L^u, E^u: cost and mismatch from the sitting start until the upper setpoint" in flat
+        assert "L^l, E^l: from the standing start until the lower setpoint" in flat
+
+
+def test_paper_values_are_in_the_json(runner: CliRunner) -> None:
+    (row,) = eval_json(runner, "--profile", "ideal-nmpc", "--paper")["rows"]
+    assert row["paper"] == {"L_u": 0.52, "L_l": 0.40, "squats": 3.0, "rmse": 0.0}
+    (plain,) = eval_json(runner, "--profile", "ideal-nmpc")["rows"]
+    assert "paper" not in plain
+    (thermal,) = eval_json(runner, "--profile", "sim-thermal-nmpc", "--paper")["rows"]
+    assert thermal["paper"] is None  # the paper has no thermal row
