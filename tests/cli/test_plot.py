@@ -1,0 +1,67 @@
+"""`mpmlctl plot`: output folders it cannot use, hardware runs (never re-run) and dry runs (left out)."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import pytest
+from typer.testing import CliRunner
+
+from mpmlctl.cli import app
+from mpmlctl.profiles import PluginSection
+
+MakeRun = Callable[..., Path]
+
+
+def refused(runner: CliRunner, args: list[str], *fragments: str) -> None:
+    result = runner.invoke(app, args)
+    assert result.exit_code == 2, (result.exit_code, result.output)
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and "Traceback" not in result.output, result.output
+    for fragment in fragments:
+        assert fragment in lines[0], lines[0]
+
+
+def test_an_output_folder_that_cannot_be_made(runner: CliRunner, fast_runs: Path, tmp_path: Path) -> None:
+    refused(runner, ["plot", str(fast_runs), "-o", "/proc/x"], "-o '/proc/x'", "cannot create the folder")
+    a_file = tmp_path / "a-file"
+    a_file.write_text("")
+    refused(runner, ["plot", str(fast_runs), "-o", str(a_file)], "is a file, not a folder")
+    assert list(tmp_path.iterdir()) == [a_file]
+
+
+def test_a_hardware_run_alone_gives_learning_curves_without_a_plant(
+    runner: CliRunner, tmp_path: Path, hardware_run: MakeRun, no_plants: list[str]
+) -> None:
+    run = hardware_run(tmp_path / "runs")
+    result = runner.invoke(app, ["plot", str(tmp_path / "runs"), "-o", str(tmp_path / "figs")])
+    assert result.exit_code == 0, result.output
+    assert no_plants == []
+    assert [p.name for p in (tmp_path / "figs").iterdir()] == ["learning_curves.png"]
+    flat = " ".join(result.stdout.split())
+    assert f"learning curves only (never re-run): {run}" in flat
+    assert "root_height.png: not drawn" in flat and "knee_control.png: not drawn" in flat
+
+
+def test_hardware_next_to_simulated_runs(
+    runner: CliRunner, tmp_path: Path, hardware_run: MakeRun, fast_runs: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    original = PluginSection.build
+
+    def build(self: PluginSection, group: Any) -> Any:
+        assert (group, self.plugin) != ("plants", "dynamixel"), "plot opened the robot"
+        return original(self, group)
+
+    monkeypatch.setattr(PluginSection, "build", build)
+    hardware_run(tmp_path / "robot")
+    dry = hardware_run(tmp_path / "robot", "20260101-000001-s0", dry_run=True)
+    result = runner.invoke(app, ["plot", str(fast_runs), str(tmp_path / "robot"), "-o", str(tmp_path / "figs")])
+    assert result.exit_code == 0, result.output
+    assert sorted(p.name for p in (tmp_path / "figs").iterdir()) == [
+        "knee_control.png",
+        "learning_curves.png",
+        "root_height.png",
+    ]
+    assert f"left out 1 dry run(s), which have no results: {dry}" in " ".join(result.stdout.split())

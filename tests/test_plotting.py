@@ -1,0 +1,125 @@
+"""The figures of ``mpmlctl plot``, checked on short runs: labels, markers, legends, nominal lines, axes."""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from typing import Any
+
+import matplotlib.pyplot as plt
+import numpy as np
+import pytest
+from matplotlib.figure import Figure
+from typer.testing import CliRunner
+
+from mpmlctl import plotting
+from mpmlctl.cli import app
+from mpmlctl.evaluation import runs_under
+
+
+def profile_text(fast_learner_toml: str, plant: str = "ideal", test_every: int = 2) -> str:
+    return fast_learner_toml.replace('plugin = "ideal"', f'plugin = "{plant}"').replace(
+        "test_every_episodes = 2", f"test_every_episodes = {test_every}"
+    )
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory: pytest.TempPathFactory, fast_learner_toml: str) -> list[plotting.PlotRun]:
+    """DPG on two plants (a few test pairs each), and a run with a single test pair."""
+    root = tmp_path_factory.mktemp("plot")
+    for name, text in [
+        ("fast", profile_text(fast_learner_toml)),
+        ("bullet", profile_text(fast_learner_toml, plant="pybullet")),
+        ("single", profile_text(fast_learner_toml, test_every=1000)),
+    ]:
+        (root / f"{name}.toml").write_text(text)
+        args = ["train", "-p", str(root / f"{name}.toml"), "--steps", "300", "--out", str(root / "runs")]
+        result = CliRunner().invoke(app, args)
+        assert result.exit_code == 0, result.output
+    chosen, dry = plotting.read_runs(runs_under(root / "runs"))
+    assert dry == [] and sorted(r.name for r in chosen) == ["bullet", "fast", "single"]
+    return chosen
+
+
+@pytest.fixture(scope="module")
+def figures(runs: list[plotting.PlotRun]) -> Iterator[dict[str, Figure]]:
+    drawn: dict[str, Figure] = {}
+    for name, draw in plotting.FIGURES.items():
+        fig = draw(runs)
+        assert fig is not None
+        fig.canvas.draw()  # lay out, so that extents are final
+        drawn[name] = fig
+    yield drawn
+    plt.close("all")
+
+
+def lines(fig: Figure) -> dict[str, Any]:
+    return {line.get_label(): line for ax in fig.axes for line in ax.get_lines()}
+
+
+def test_y_axes_say_what_they_show(figures: dict[str, Figure]) -> None:
+    labels = [ax.get_ylabel() for ax in figures["learning_curves.png"].axes]
+    for label, words in zip(
+        labels,
+        [("$L^u$", "cost", "sitting", "upper setpoint"), ("$L^l$", "cost", "standing", "lower setpoint"),
+         ("$E^u$", "mismatch (rad)", "sitting"), ("$E^l$", "mismatch (rad)", "standing"), ("squats per episode",)],
+        strict=True,
+    ):  # fmt: skip
+        assert all(word in label for word in words), label
+    knee = {ax.get_ylabel() for ax in figures["knee_control.png"].axes}
+    assert knee == {"knee voltage (V)", "learned compensation (V)"}
+
+
+def test_a_run_with_one_test_point_is_drawn_as_a_marker(figures: dict[str, Figure]) -> None:
+    for ax in figures["learning_curves.png"].axes:
+        (single,) = [line for line in ax.get_lines() if line.get_label() == "single (1 run)"]
+        assert len(single.get_xdata()) == 1 and single.get_marker() == "o"
+        (several,) = [line for line in ax.get_lines() if line.get_label() == "fast (1 run)"]
+        assert len(several.get_xdata()) > 1
+
+
+def test_legends_cover_no_data(figures: dict[str, Figure]) -> None:
+    for name, fig in figures.items():
+        legends = [*fig.legends, *(ax.get_legend() for ax in fig.axes if ax.get_legend() is not None)]
+        assert legends, name
+        renderer = fig.canvas.get_renderer()  # type: ignore[attr-defined]
+        for legend in legends:
+            box = legend.get_window_extent(renderer)
+            for ax in fig.axes:
+                assert not box.overlaps(ax.get_window_extent(renderer)), f"{name}: the legend covers an axes"
+
+
+def test_one_nominal_line_per_plant(figures: dict[str, Figure]) -> None:
+    nominal = [label for label in lines(figures["root_height.png"]) if label.startswith("nominal controller")]
+    assert sorted(nominal) == [
+        "nominal controller (ideal plant, realistic model)",
+        "nominal controller (pybullet plant, realistic model)",
+    ]
+
+
+def test_count_axes_start_at_zero(figures: dict[str, Figure]) -> None:
+    squats = figures["learning_curves.png"].axes[-1]
+    assert squats.get_ylim()[0] == 0.0 and squats.get_ylim()[1] >= 1.0
+
+
+def test_knee_compensation_has_its_own_axis(figures: dict[str, Figure]) -> None:
+    fig = figures["knee_control.png"]
+    for left in [ax for ax in fig.axes if ax.get_ylabel() == "knee voltage (V)"]:
+        (right,) = [ax for ax in fig.axes if ax is not left and ax.bbox.bounds == left.bbox.bounds]
+        (compensation,) = right.get_lines()
+        assert compensation.get_label() == "learned compensation (right axis)"
+        assert [line.get_label() for line in left.get_lines()] == [
+            "applied knee voltage (left axis)",
+            "NMPC on the idealized model (left axis)",
+        ]
+        peak = float(np.abs(compensation.get_ydata()).max())
+        low, high = right.get_ylim()
+        assert high == pytest.approx(1.1 * max(peak, 1e-3)) and low == -high  # scaled to the compensation
+
+
+def test_hardware_runs_have_no_trajectory_figures(runs: list[plotting.PlotRun]) -> None:
+    robot = [plotting.PlotRun(r.path, r.profile, hardware=True) for r in runs]
+    assert plotting.draw_root_height(robot) is None and plotting.draw_knee_control(robot) is None
+    fig = plotting.draw_learning_curves(robot)
+    assert fig is not None
+    assert not [line for ax in fig.axes for line in ax.get_lines() if line.get_linestyle() == "--"]  # no nominal
+    plt.close(fig)

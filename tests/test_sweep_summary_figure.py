@@ -1,0 +1,61 @@
+"""The safety figure of a sweep (``sweep_summary.draw_figure``): what its title claims, its axes, its legend."""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+
+import matplotlib.pyplot as plt
+import pytest
+from matplotlib.figure import Figure
+
+from mpmlctl.evaluation import cell
+from mpmlctl.sweep import SIGMA_KEY
+from mpmlctl.sweep_summary import GridPoint, draw_figure
+
+
+def point(learner: str, sigma: float, falls: list[float]) -> GridPoint:
+    values = {"learner.plugin": learner, SIGMA_KEY: str(sigma)}
+    zeros = [0.0] * len(falls)
+    return GridPoint(f"{learner}-{sigma}", values, len(falls), 0, cell(falls), cell(zeros), cell([300.0] * len(falls)))
+
+
+@pytest.fixture
+def drawn() -> Iterator[list[Figure]]:
+    figures: list[Figure] = []
+    yield figures
+    for fig in figures:
+        plt.close(fig)
+
+
+def draw(points: list[GridPoint], figures: list[Figure]) -> Figure:
+    fig = draw_figure(points)
+    fig.canvas.draw()
+    figures.append(fig)
+    return fig
+
+
+def test_one_seed_claims_no_confidence_interval(drawn: list[Figure]) -> None:
+    fig = draw([point("cal", 0.005, [0.0]), point("mpml", 0.005, [0.0]), point("mpml", 0.1, [0.0])], drawn)
+    title = fig.axes[0].get_title()
+    assert "CI" not in title and "one seed per point" in title and "no confidence interval" in title
+
+
+def test_several_seeds_say_how_many(drawn: list[Figure]) -> None:
+    fig = draw([point("mpml", 0.005, [0.0, 1.0]), point("mpml", 0.1, [2.0, 4.0, 3.0])], drawn)
+    assert "mean and 95% CI over 2-3 seeds" in fig.axes[0].get_title()
+
+
+def test_count_axes_do_not_go_below_zero(drawn: list[Figure]) -> None:
+    fig = draw([point("mpml", 0.005, [0.0]), point("mpml", 0.1, [0.0])], drawn)
+    for ax in fig.axes:
+        assert ax.get_ylim()[0] == 0.0 and ax.get_ylim()[1] >= 1.0
+        assert "count" in ax.get_ylabel()
+
+
+def test_the_legend_covers_no_data(drawn: list[Figure]) -> None:
+    fig = draw([point("cal", 0.005, [3.0, 5.0]), point("cal", 0.1, [9.0, 12.0]), point("mpml", 0.1, [0.0, 1.0])], drawn)
+    renderer = fig.canvas.get_renderer()  # type: ignore[attr-defined]
+    (legend,) = fig.legends
+    for ax in fig.axes:
+        assert ax.get_legend() is None
+        assert not legend.get_window_extent(renderer).overlaps(ax.get_window_extent(renderer))
