@@ -53,7 +53,7 @@ def figures(runs: list[plotting.PlotRun]) -> Iterator[dict[str, Figure]]:
 
 
 def lines(fig: Figure) -> dict[str, Any]:
-    return {line.get_label(): line for ax in fig.axes for line in ax.get_lines()}
+    return {str(line.get_label()): line for ax in fig.axes for line in ax.get_lines()}
 
 
 def test_y_axes_say_what_they_show(figures: dict[str, Figure]) -> None:
@@ -72,14 +72,14 @@ def test_y_axes_say_what_they_show(figures: dict[str, Figure]) -> None:
 def test_a_run_with_one_test_point_is_drawn_as_a_marker(figures: dict[str, Figure]) -> None:
     for ax in figures["learning_curves.png"].axes:
         (single,) = [line for line in ax.get_lines() if line.get_label() == "single (1 run)"]
-        assert len(single.get_xdata()) == 1 and single.get_marker() == "o"
+        assert np.size(single.get_xdata()) == 1 and single.get_marker() == "o"
         (several,) = [line for line in ax.get_lines() if line.get_label() == "fast (1 run)"]
-        assert len(several.get_xdata()) > 1
+        assert np.size(several.get_xdata()) > 1
 
 
 def test_legends_cover_no_data(figures: dict[str, Figure]) -> None:
     for name, fig in figures.items():
-        legends = [*fig.legends, *(ax.get_legend() for ax in fig.axes if ax.get_legend() is not None)]
+        legends = [*fig.legends, *(legend for ax in fig.axes if (legend := ax.get_legend()) is not None)]
         assert legends, name
         renderer = fig.canvas.get_renderer()  # type: ignore[attr-defined]
         for legend in legends:

@@ -17,6 +17,7 @@ from mpmlctl.runs import Checkpoint, RunFolder, package_versions
 from mpmlctl.training import EPISODE_COLUMNS, METRIC_COLUMNS, metric_row
 
 MakeRun = Callable[..., Path]
+Refused = Callable[..., str]
 NO_PORT = "/nonexistent/mpmlctl-test-port"
 """A serial port that cannot be opened: any attempt to reach the robot fails."""
 
@@ -77,3 +78,19 @@ def fast_runs(tmp_path_factory: pytest.TempPathFactory, fast_learner_toml: str) 
         result = CliRunner().invoke(app, args)
         assert result.exit_code == 0, result.output
     return root / "runs"
+
+
+@pytest.fixture
+def refused(runner: CliRunner) -> Refused:
+    """Run a command that must fail with one line on stderr holding every fragment, exit 2; returns the line."""
+
+    def check(args: list[str], *fragments: str) -> str:
+        result = runner.invoke(app, args)
+        assert result.exit_code == 2, (result.exit_code, result.output)
+        lines = result.stderr.strip().splitlines()
+        assert len(lines) == 1 and "Traceback" not in result.output, result.output
+        for fragment in fragments:
+            assert fragment in lines[0], lines[0]
+        return lines[0]
+
+    return check

@@ -16,6 +16,7 @@ from mpmlctl.cli import app
 from mpmlctl.episode import TRAJECTORY_COLUMNS
 
 MakeRun = Callable[..., Path]
+Refused = Callable[..., str]
 
 
 @pytest.fixture(scope="module")
@@ -82,16 +83,6 @@ def test_episodes_per_pose(runner: CliRunner) -> None:
 # -- runs are shown from their records; a robot is never touched unless named with --rerun-hardware --------------
 
 
-def refused(runner: CliRunner, args: list[str], *fragments: str) -> str:
-    result = runner.invoke(app, args)
-    assert result.exit_code == 2, (result.exit_code, result.output)
-    lines = result.stderr.strip().splitlines()
-    assert len(lines) == 1 and "Traceback" not in result.output, result.output
-    for fragment in fragments:
-        assert fragment in lines[0], lines[0]
-    return lines[0]
-
-
 def eval_json(runner: CliRunner, *args: str) -> dict[str, Any]:
     result = runner.invoke(app, ["eval", *args, "--json", "--jobs", "1"])
     assert result.exit_code == 0, result.output
@@ -138,20 +129,20 @@ def test_a_newcomer_gets_table_i_of_a_real_leo_run_without_a_robot(
 
 
 def test_a_hardware_run_is_not_re_run_unless_named_with_rerun_hardware(
-    runner: CliRunner, tmp_path: Path, hardware_run: MakeRun, no_plants: list[str], fast_runs: Path
+    runner: CliRunner, refused: Refused, tmp_path: Path, hardware_run: MakeRun, no_plants: list[str], fast_runs: Path
 ) -> None:
     run = hardware_run(tmp_path / "runs")
-    refused(runner, ["eval", str(tmp_path / "runs"), "--rerun"], str(run), "--rerun-hardware")
-    refused(runner, ["eval", str(run), "--rerun"], str(run), "--rerun-hardware")
-    refused(runner, ["eval", str(tmp_path / "runs"), "--rerun-hardware"], str(run), "named on the command line")
-    refused(runner, ["eval", str(fast_runs), str(tmp_path), "--rerun"], str(run))  # refused before any episode runs
+    refused(["eval", str(tmp_path / "runs"), "--rerun"], str(run), "--rerun-hardware")
+    refused(["eval", str(run), "--rerun"], str(run), "--rerun-hardware")
+    refused(["eval", str(tmp_path / "runs"), "--rerun-hardware"], str(run), "named on the command line")
+    refused(["eval", str(fast_runs), str(tmp_path), "--rerun"], str(run))  # refused before any episode runs
     assert no_plants == []
     named = runner.invoke(app, ["eval", str(run), "--rerun-hardware", "--jobs", "1"])
     assert no_plants == ["dynamixel"] and "a 'dynamixel' plant was built" in str(named.exception)
 
 
 def test_dry_runs_are_left_out_with_a_note(
-    runner: CliRunner, tmp_path: Path, hardware_run: MakeRun, fast_runs: Path
+    runner: CliRunner, refused: Refused, tmp_path: Path, hardware_run: MakeRun, fast_runs: Path
 ) -> None:
     marked = hardware_run(tmp_path, "20260101-000001-s0", dry_run=True)
     in_profile = hardware_run(tmp_path, "20260101-000002-s0", profile_dry=True)
@@ -162,12 +153,14 @@ def test_dry_runs_are_left_out_with_a_note(
     ]
     table = runner.invoke(app, ["eval", str(fast_runs), str(tmp_path)])
     assert "left out 2 dry run(s)" in table.stdout
-    refused(runner, ["eval", str(tmp_path)], "nothing to evaluate", "2 dry run(s)")
+    refused(["eval", str(tmp_path)], "nothing to evaluate", "2 dry run(s)")
 
 
-def test_trajectories_and_more_episodes_need_rerun(runner: CliRunner, fast_runs: Path, tmp_path: Path) -> None:
-    refused(runner, ["eval", str(fast_runs), "--save-trajectories", str(tmp_path / "t")], "add --rerun")
-    refused(runner, ["eval", str(fast_runs), "--episodes", "2"], "add --rerun")
+def test_trajectories_and_more_episodes_need_rerun(
+    runner: CliRunner, refused: Refused, fast_runs: Path, tmp_path: Path
+) -> None:
+    refused(["eval", str(fast_runs), "--save-trajectories", str(tmp_path / "t")], "add --rerun")
+    refused(["eval", str(fast_runs), "--episodes", "2"], "add --rerun")
     result = runner.invoke(
         app, ["eval", str(fast_runs), "--rerun", "--jobs", "1", "--save-trajectories", str(tmp_path / "t")]
     )
@@ -175,11 +168,11 @@ def test_trajectories_and_more_episodes_need_rerun(runner: CliRunner, fast_runs:
     assert len(list((tmp_path / "t").rglob("*.csv"))) == 4
 
 
-def test_save_trajectories_into_an_impossible_folder(runner: CliRunner, fast_runs: Path, tmp_path: Path) -> None:
-    refused(runner, ["eval", str(fast_runs), "--rerun", "--save-trajectories", "/proc/x"], "/proc/x", "cannot create")
+def test_save_trajectories_into_an_impossible_folder(refused: Refused, fast_runs: Path, tmp_path: Path) -> None:
+    refused(["eval", str(fast_runs), "--rerun", "--save-trajectories", "/proc/x"], "/proc/x", "cannot create")
     a_file = tmp_path / "a-file"
     a_file.write_text("")
-    refused(runner, ["eval", "-p", "ideal-nmpc", "--save-trajectories", str(a_file)], "is a file, not a folder")
+    refused(["eval", "-p", "ideal-nmpc", "--save-trajectories", str(a_file)], "is a file, not a folder")
 
 
 # -- what the table says -------------------------------------------------------------------------------------------

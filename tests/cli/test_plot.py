@@ -13,22 +13,14 @@ from mpmlctl.cli import app
 from mpmlctl.profiles import PluginSection
 
 MakeRun = Callable[..., Path]
+Refused = Callable[..., str]
 
 
-def refused(runner: CliRunner, args: list[str], *fragments: str) -> None:
-    result = runner.invoke(app, args)
-    assert result.exit_code == 2, (result.exit_code, result.output)
-    lines = result.stderr.strip().splitlines()
-    assert len(lines) == 1 and "Traceback" not in result.output, result.output
-    for fragment in fragments:
-        assert fragment in lines[0], lines[0]
-
-
-def test_an_output_folder_that_cannot_be_made(runner: CliRunner, fast_runs: Path, tmp_path: Path) -> None:
-    refused(runner, ["plot", str(fast_runs), "-o", "/proc/x"], "-o '/proc/x'", "cannot create the folder")
+def test_an_output_folder_that_cannot_be_made(refused: Refused, fast_runs: Path, tmp_path: Path) -> None:
+    refused(["plot", str(fast_runs), "-o", "/proc/x"], "-o '/proc/x'", "cannot create the folder")
     a_file = tmp_path / "a-file"
     a_file.write_text("")
-    refused(runner, ["plot", str(fast_runs), "-o", str(a_file)], "is a file, not a folder")
+    refused(["plot", str(fast_runs), "-o", str(a_file)], "is a file, not a folder")
     assert list(tmp_path.iterdir()) == [a_file]
 
 
