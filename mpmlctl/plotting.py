@@ -244,10 +244,11 @@ def draw_knee_control(runs: list[PlotRun]) -> Figure | None:
 
 
 FIGURES = {
-    "learning_curves.png": draw_learning_curves,
-    "root_height.png": draw_root_height,
-    "knee_control.png": draw_knee_control,
+    "learning_curves.png": (draw_learning_curves, "no run has a test pair yet"),
+    "root_height.png": (draw_root_height, "every run is on hardware, and figures never re-run hardware"),
+    "knee_control.png": (draw_knee_control, "every run is on hardware, and figures never re-run hardware"),
 }
+"""File name: how to draw it, and why it is not drawn when the drawing gives None."""
 
 
 def count_axis(ax: Any) -> None:

@@ -43,7 +43,7 @@ def runs(tmp_path_factory: pytest.TempPathFactory, fast_learner_toml: str) -> li
 @pytest.fixture(scope="module")
 def figures(runs: list[plotting.PlotRun]) -> Iterator[dict[str, Figure]]:
     drawn: dict[str, Figure] = {}
-    for name, draw in plotting.FIGURES.items():
+    for name, (draw, _) in plotting.FIGURES.items():
         fig = draw(runs)
         assert fig is not None
         fig.canvas.draw()  # lay out, so that extents are final

@@ -119,7 +119,7 @@ def _print_table(rows: list[TableRow], paper: bool, recorded: bool, dry_runs: li
     console.print(t)
     cells = [c for r in rows for c in r.cells.values()]
     if any(c.unreached for c in cells):
-        console.print("* setpoint never reached: the sum runs over the whole 15 s episode")
+        console.print("* setpoint never reached: the sum runs over the whole episode")
     if any(not math.isnan(c.mean) and not math.isnan(c.half_width) for c in cells):
         console.print("± is the half width of the 95% confidence interval over runs (t-distribution)")
     if recorded:

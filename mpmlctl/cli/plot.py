@@ -33,10 +33,10 @@ def plot_command(
     hardware = [str(r.path) for r in chosen if r.hardware]
     if hardware:
         console.print(f"hardware runs appear in the learning curves only (never re-run): {', '.join(hardware)}")
-    for name, draw in plotting.FIGURES.items():
+    for name, (draw, missing) in plotting.FIGURES.items():
         with console.status(f"drawing {name}"):
             fig = draw(chosen)
         if fig is None:
-            console.print(f"{name}: not drawn, no simulated run with a test episode to draw it from")
+            console.print(f"{name}: not drawn, {missing}")
         else:
             console.print(f"wrote {plotting.save_figure(fig, out / name)}")
