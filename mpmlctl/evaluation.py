@@ -181,10 +181,14 @@ def guard_hardware(spec: Spec, profile: Profile) -> None:
 
     Profiles are exempt: ``--profile NAME`` asks for that profile's plant by name."""
     if spec.kind != "profile" and not spec.hardware and is_hardware(profile):
-        what = "run" if spec.kind == "run" else "policy file"
+        what, other = (
+            ("run", "drop --rerun to show its recorded test episodes")
+            if spec.kind == "run"
+            else ("policy file", "or evaluate the run it was exported from, which shows its record")
+        )
         raise RunError(
-            f"{what} '{spec.target}' runs on the robot (plant '{profile.plant.plugin}'); eval re-runs it only when"
-            " it is named on the command line with --rerun-hardware (drop --rerun to show its recorded test episodes)"
+            f"{what} '{spec.target}' runs on the robot (plant '{profile.plant.plugin}'); eval runs it only when"
+            f" it is named on the command line with --rerun-hardware ({other})"
         )
 
 

@@ -9,14 +9,18 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 from typer.testing import CliRunner
 
 from mpmlctl.cli import app
 from mpmlctl.episode import TRAJECTORY_COLUMNS
+from mpmlctl.policy_file import write_policy
+from mpmlctl.profiles import load_profile
 
 MakeRun = Callable[..., Path]
 Refused = Callable[..., str]
+NO_PORT = "/nonexistent/mpmlctl-test-port"
 
 
 @pytest.fixture(scope="module")
@@ -139,6 +143,15 @@ def test_a_hardware_run_is_not_re_run_unless_named_with_rerun_hardware(
     assert no_plants == []
     named = runner.invoke(app, ["eval", str(run), "--rerun-hardware", "--jobs", "1"])
     assert no_plants == ["dynamixel"] and "a 'dynamixel' plant was built" in str(named.exception)
+
+
+def test_a_policy_of_a_hardware_profile_needs_rerun_hardware(
+    refused: Refused, tmp_path: Path, no_plants: list[str]
+) -> None:
+    policy = tmp_path / "robot.policy"
+    write_policy(policy, load_profile("real-leo", [f"plant.port={NO_PORT}"]), {"format": np.array(1)}, "a run")
+    refused(["eval", str(policy)], f"policy file '{policy}' runs on the robot", "--rerun-hardware")
+    assert no_plants == []
 
 
 def test_dry_runs_are_left_out_with_a_note(
