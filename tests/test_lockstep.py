@@ -124,10 +124,12 @@ def test_sigkilled_batch_resumes_to_the_uninterrupted_result(
     args = ["train", "--profile", str(nmpc_profile), "--steps", "400", "--seeds", "0-1"]
     assert runner.invoke(app, [*args, "--out", str(tmp_path / "ref")]).exit_code == 0
     out = tmp_path / "killed"
-    proc = subprocess.Popen([sys.executable, "-m", "mpmlctl", *args, "--out", str(out)], stdout=subprocess.DEVNULL)
-    deadline = time.monotonic() + 120
+    cmd = [sys.executable, "-m", "mpmlctl", *args, "--out", str(out)]
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 300
     while time.monotonic() < deadline and proc.poll() is None and len(list(out.rglob("checkpoints/0*/meta.json"))) < 2:
         time.sleep(0.005)
+    assert proc.poll() is None, f"the batch ended before it could be killed: {proc.communicate()[1]}"
     os.kill(proc.pid, signal.SIGKILL)
     proc.wait()
     runs = sorted((out / nmpc_profile.stem).iterdir())
@@ -184,9 +186,10 @@ def test_ctrl_c_checkpoints_every_run_of_a_batch_and_one_command_resumes_them(
     out = tmp_path / "interrupted"
     cmd = [sys.executable, "-m", "mpmlctl", *args, "--out", str(out)]
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
-    deadline = time.monotonic() + 120
+    deadline = time.monotonic() + 300
     while time.monotonic() < deadline and proc.poll() is None and not any(out.rglob("checkpoints/0*/meta.json")):
         time.sleep(0.005)
+    assert proc.poll() is None, f"the batch ended before it could be interrupted: {proc.communicate()[1]}"
     proc.send_signal(signal.SIGINT)
     _, stderr = proc.communicate(timeout=60)
     assert proc.returncode == 130, stderr
