@@ -15,6 +15,7 @@ import shutil
 import subprocess
 import tempfile
 import warnings
+from collections.abc import Sequence
 from pathlib import Path
 
 import casadi as ca
@@ -41,32 +42,40 @@ def _generate(f: ca.Function, directory: Path) -> str:
     return (directory / name).read_text()
 
 
-def build_library(f: ca.Function) -> Path | None:
-    """Generate and compile ``f``; return the cached shared library, or None without a C compiler."""
+def compile_source(name: str, source: str, link: Sequence[str] = ()) -> Path | None:
+    """Compile C ``source`` into a cached shared library ``name_<hash>.so``; None without a C compiler.
+
+    ``link`` lists extra libraries to link against (paths). A failed compilation warns and returns None.
+    """
     wanted = os.environ.get("CC")
     compiler = shutil.which(wanted) if wanted else shutil.which("gcc") or shutil.which("cc")
     if compiler is None:
         return None
     root = cache_dir()
     root.mkdir(parents=True, exist_ok=True)
+    recipe = "\n".join([source, compiler, *CFLAGS, *link, ca.CasadiMeta.version()])
+    target = root / f"{name}_{hashlib.sha256(recipe.encode()).hexdigest()[:20]}.so"
+    if target.exists():
+        return target
     with tempfile.TemporaryDirectory(dir=root) as tmp:
-        source = _generate(f, Path(tmp))
-        recipe = "\n".join([source, compiler, *CFLAGS, ca.CasadiMeta.version()])
-        key = hashlib.sha256(recipe.encode()).hexdigest()[:20]
-        target = root / f"{f.name()}_{key}.so"
-        if target.exists():
-            return target
         c_file = Path(tmp) / "f.c"
         c_file.write_text(source)
         built = Path(tmp) / "f.so"
         result = subprocess.run(
-            [compiler, *CFLAGS, str(c_file), "-o", str(built), "-lm"], capture_output=True, text=True
+            [compiler, *CFLAGS, str(c_file), "-o", str(built), *link, "-lm"], capture_output=True, text=True
         )
         if result.returncode != 0:
-            warnings.warn(f"compiling {f.name()} failed, using CasADi's VM: {result.stderr[:200]}", stacklevel=2)
+            warnings.warn(f"compiling {name} failed: {result.stderr[:200]}", stacklevel=2)
             return None
         os.replace(built, target)  # atomic: concurrent processes never see a partial library
     return target
+
+
+def build_library(f: ca.Function) -> Path | None:
+    """Generate and compile ``f``; return the cached shared library, or None without a C compiler."""
+    with tempfile.TemporaryDirectory() as tmp:
+        source = _generate(f, Path(tmp))
+    return compile_source(f.name(), source)
 
 
 class CompiledFunction:

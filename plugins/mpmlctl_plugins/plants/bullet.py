@@ -21,6 +21,7 @@ See ``docs/model.md``.
 from __future__ import annotations
 
 import contextlib
+import ctypes
 from typing import ClassVar
 
 import numpy as np
@@ -30,7 +31,8 @@ from pydantic import BaseModel, Field
 from mpmlctl.contracts import FloatArray, Observation, State
 from mpmlctl.errors import RunError
 from mpmlctl.leo import params, urdf
-from mpmlctl.leo.actuation import ScalarMotors, validate_action, validate_pose
+from mpmlctl.leo.actuation import validate_action, validate_pose
+from mpmlctl_plugins.plants.bullet_motors import POSTFIX, MotorState, build_plugin
 from mpmlctl_plugins.plants.ideal import IdealPlantConfig
 
 
@@ -50,15 +52,17 @@ class BulletPlant:
         self.dt = params.CONTROL_PERIOD
         self.realtime = False
         self.teleports = True
-        self._substep = params.SUBSTEP
-        self._motors = ScalarMotors(config.friction)
+        self._thermal = config.friction.n_states == 4
+        plugin = build_plugin(config.friction)
         self._client = pb.connect(pb.GUI if config.gui else pb.DIRECT)
         if self._client < 0:
             raise RunError("pybullet: could not connect (GUI needs a display; set gui = false)")
+        self._closed = False
         cid = self._client
         pb.setGravity(0.0, 0.0, -params.GRAVITY, physicsClientId=cid)
-        pb.setTimeStep(self._substep, physicsClientId=cid)
-        pb.setPhysicsEngineParameter(numSubSteps=0, physicsClientId=cid)
+        pb.setPhysicsEngineParameter(
+            fixedTimeStep=self.dt, numSubSteps=params.SUBSTEPS, physicsClientId=cid
+        )  # one stepSimulation call makes the 25 substeps of a control step
         self._body = pb.loadURDF(
             str(urdf.urdf_path()),
             basePosition=urdf.BASE_POSITION,
@@ -78,11 +82,18 @@ class BulletPlant:
         )
         if config.gui:  # frame the 0.4 m robot instead of the default 5 m view of the origin
             pb.resetDebugVisualizerCamera(0.8, 0.0, -10.0, [0.04, 0.0, 0.2], physicsClientId=cid)
+        self._motors = MotorState(body=self._body, h=params.SUBSTEP)
+        info = [pb.getJointInfo(self._body, j, physicsClientId=cid) for j in self._joints]
+        self._motors.angle_index[:] = [i[3] for i in info]
+        self._motors.rate_index[:] = [i[4] for i in info]
+        self._motors.temperature[:] = (
+            config.friction.initial_state() if self._thermal else [params.AMBIENT_TEMPERATURE] * 4
+        )
+        self._plugin = pb.loadPlugin(str(plugin), POSTFIX, physicsClientId=cid)
+        if self._plugin < 0:
+            raise RunError(f"pybullet: could not load the motor plugin {plugin} (built for another pybullet?)")
+        pb.executePluginCommand(self._plugin, str(ctypes.addressof(self._motors)), physicsClientId=cid)
         self._time = 0.0
-        self._closed = False
-        self._v_prev: list[float] | None = None
-        self._u_prev: list[float] | None = None
-        self._rest_torque = [0.0] * 4
         self.reset(params.SITTING)
 
     @property
@@ -95,75 +106,49 @@ class BulletPlant:
         """PyBullet physics client id."""
         return int(self._client)
 
-    def _read(self) -> tuple[list[float], list[float]]:
-        states = pb.getJointStates(self._body, self._joints, physicsClientId=self._client)
-        return [s[0] for s in states], [s[1] for s in states]
-
     def _observation(self) -> Observation:
-        q, v = self._read()
-        rates = np.array(v)
-        if self._v_prev is not None:
-            rates += 0.5 * (rates - np.array(self._v_prev))
-        return Observation(q=np.array(q), qdot=rates, temperature=float(self._motors.temperature[1]), time=self._time)
+        states = pb.getJointStates(self._body, self._joints, physicsClientId=self._client)
+        q = np.array([s[0] for s in states])
+        rates = np.array([s[1] for s in states])
+        if not self._motors.first:  # synchronise with the angles: half a substep ahead
+            rates += 0.5 * (rates - np.array(self._motors.rate_prev))
+        return Observation(q=q, qdot=rates, temperature=float(self._motors.temperature[1]), time=self._time)
 
     def reset(self, q: FloatArray) -> Observation:
         self._check_open()
         pose = validate_pose(q)
         for j in self._joints:
             pb.resetJointState(self._body, j, float(pose[j]), 0.0, physicsClientId=self._client)
-        self._rest_torque = list(
-            pb.calculateInverseDynamics(self._body, pose.tolist(), [0.0] * 4, [0.0] * 4, physicsClientId=self._client)
+        self._motors.rest_torque[:] = pb.calculateInverseDynamics(
+            self._body, pose.tolist(), [0.0] * 4, [0.0] * 4, physicsClientId=self._client
         )
-        self._v_prev = None
-        self._u_prev = None
+        self._motors.first = 1
         self._time = 0.0
         return self._observation()
 
     def step(self, u: FloatArray) -> Observation:
         self._check_open()
         volts = validate_action(u, self.config.voltage_limit).tolist()
-        body, joints, cid, h = self._body, self._joints, self._client, self._substep
-        torques = self._motors.torques
-        get_states, set_motors, step = pb.getJointStates, pb.setJointMotorControlArray, pb.stepSimulation
-        inverse, mode, zero = pb.calculateInverseDynamics, pb.TORQUE_CONTROL, [0.0, 0.0, 0.0, 0.0]
-        v_prev, u_prev = self._v_prev, self._u_prev
-        for i in range(params.SUBSTEPS):
-            states = get_states(body, joints, physicsClientId=cid)
-            v = [s[1] for s in states]
-            if v_prev is None:  # at rest after a reset: Bullet's rates are exact
-                v_sync, bias_fix = v, zero
-            else:
-                v_sync = [1.5 * v[j] - 0.5 * v_prev[j] for j in range(4)]
-                # swap Bullet's Coriolis torque at its lagging rates for the one at the synchronised rates
-                q = [s[0] for s in states]
-                lag = inverse(body, q, v, zero, physicsClientId=cid)
-                lead = inverse(body, q, v_sync, zero, physicsClientId=cid)
-                bias_fix = [lag[j] - lead[j] for j in range(4)]
-            if i > 0:
-                motor = torques(v_sync, volts, h, v)
-            elif u_prev is None:  # half kick from rest
-                new = torques(v_sync, volts, h, v)
-                motor = [0.5 * (new[j] + self._rest_torque[j]) for j in range(4)]
-            else:  # the voltage jumps half-way through this leapfrog kick
-                old, new = torques(v_sync, u_prev, 0.5 * h, v), torques(v_sync, volts, 0.5 * h, v)
-                motor = [0.5 * (old[j] + new[j]) for j in range(4)]
-            set_motors(body, joints, mode, forces=[motor[j] + bias_fix[j] for j in range(4)], physicsClientId=cid)
-            step(physicsClientId=cid)
-            v_prev = v
-        self._v_prev, self._u_prev = v_prev, volts
+        motors = self._motors
+        motors.volts[:] = volts
+        motors.tick = 0
+        pb.stepSimulation(physicsClientId=self._client)
+        if motors.error:
+            raise RunError(f"pybullet: the motor plugin failed (error {motors.error}); create a new plant")
+        motors.volts_prev[:] = volts
         self._time += self.dt
         return self._observation()
 
     def snapshot(self) -> State:
         """Motor temperatures (degC), which survive episode resets."""
-        return {"temperature": np.array(self._motors.temperature, dtype=float)}
+        return {"temperature": np.array(self._motors.temperature[:], dtype=float)}
 
     def restore(self, state: State) -> None:
         temperature = np.asarray(state.get("temperature", np.empty(0)), dtype=float)
         if temperature.shape != (4,) or not np.all(np.isfinite(temperature)):
             raise RunError(f"pybullet plant: snapshot needs 'temperature' of 4 finite values, got {temperature!r}")
-        if self._motors.thermal:
-            self._motors.temperature = [float(t) for t in temperature]
+        if self._thermal:
+            self._motors.temperature[:] = temperature.tolist()
 
     def _check_open(self) -> None:
         if self._closed:
