@@ -1,8 +1,10 @@
 """Leo in PyBullet: the URDF generated from ``mpmlctl.leo.params``, foot fixed, motors as joint torques.
 
-Bullet integrates with its own semi-implicit Euler at 1.2 ms, 25 substeps per 0.03 s control step;
-the voltage motor model and friction are recomputed in Python before every substep (TORQUE_CONTROL),
-with the default velocity motors, link damping and joint damping switched off.
+Bullet integrates with its own semi-implicit Euler at 1.2 ms, 25 substeps per 0.03 s control step
+in one ``stepSimulation`` call (``numSubSteps = 25``). The voltage motor model and friction are
+recomputed before every substep by a compiled PyBullet plugin (``bullet_motors.py``) in Bullet's
+pre-tick callback (TORQUE_CONTROL), with the default velocity motors, link damping and joint damping
+switched off.
 
 Semi-implicit Euler is the leapfrog (Stormer-Verlet) scheme with Bullet's rates living half a
 substep behind its angles. Read that way, the angles become second-order accurate when
@@ -14,14 +16,15 @@ substep behind its angles. Read that way, the angles become second-order accurat
 The friction's tanh (slope 2000 s/rad, far beyond any explicit stability limit at 1.2 ms) is
 evaluated at Bullet's own rates: extrapolating them amplifies the stick-phase chatter.
 Without these corrections Bullet's first-order error against the RK4 model reaches 4e-3 rad in 0.3 s
-under random voltages; with them it is a few 1e-4 rad.
-See ``docs/model.md``.
+under random voltages; with them it is a few 1e-4 rad. Bullet's built-in joint damping and PD
+plugin cannot carry (1): see ``docs/model.md``.
 """
 
 from __future__ import annotations
 
 import contextlib
 import ctypes
+from pathlib import Path
 from typing import ClassVar
 
 import numpy as np
@@ -60,9 +63,7 @@ class BulletPlant:
         self._closed = False
         cid = self._client
         pb.setGravity(0.0, 0.0, -params.GRAVITY, physicsClientId=cid)
-        pb.setPhysicsEngineParameter(
-            fixedTimeStep=self.dt, numSubSteps=params.SUBSTEPS, physicsClientId=cid
-        )  # one stepSimulation call makes the 25 substeps of a control step
+        pb.setPhysicsEngineParameter(fixedTimeStep=self.dt, numSubSteps=params.SUBSTEPS, physicsClientId=cid)
         self._body = pb.loadURDF(
             str(urdf.urdf_path()),
             basePosition=urdf.BASE_POSITION,
@@ -82,19 +83,24 @@ class BulletPlant:
         )
         if config.gui:  # frame the 0.4 m robot instead of the default 5 m view of the origin
             pb.resetDebugVisualizerCamera(0.8, 0.0, -10.0, [0.04, 0.0, 0.2], physicsClientId=cid)
-        self._motors = MotorState(body=self._body, h=params.SUBSTEP)
-        info = [pb.getJointInfo(self._body, j, physicsClientId=cid) for j in self._joints]
-        self._motors.angle_index[:] = [i[3] for i in info]
-        self._motors.rate_index[:] = [i[4] for i in info]
-        self._motors.temperature[:] = (
-            config.friction.initial_state() if self._thermal else [params.AMBIENT_TEMPERATURE] * 4
-        )
-        self._plugin = pb.loadPlugin(str(plugin), POSTFIX, physicsClientId=cid)
-        if self._plugin < 0:
-            raise RunError(f"pybullet: could not load the motor plugin {plugin} (built for another pybullet?)")
-        pb.executePluginCommand(self._plugin, str(ctypes.addressof(self._motors)), physicsClientId=cid)
+        self._motors = self._attach_motors(plugin)
         self._time = 0.0
         self.reset(params.SITTING)
+
+    def _attach_motors(self, plugin: Path) -> MotorState:
+        """Load the motor plugin into this client and hand it the state it shares with the plant."""
+        cid = self._client
+        motors = MotorState(body=self._body, h=params.SUBSTEP)
+        info = [pb.getJointInfo(self._body, j, physicsClientId=cid) for j in self._joints]
+        motors.angle_index[:] = [i[3] for i in info]
+        motors.rate_index[:] = [i[4] for i in info]
+        friction = self.config.friction
+        motors.temperature[:] = friction.initial_state() if self._thermal else [params.AMBIENT_TEMPERATURE] * 4
+        plugin_id = pb.loadPlugin(str(plugin), POSTFIX, physicsClientId=cid)
+        if plugin_id < 0:
+            raise RunError(f"pybullet: could not load the motor plugin {plugin} (built for another pybullet?)")
+        pb.executePluginCommand(plugin_id, str(ctypes.addressof(motors)), physicsClientId=cid)
+        return motors
 
     @property
     def body(self) -> int:

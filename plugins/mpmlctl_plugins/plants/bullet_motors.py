@@ -34,7 +34,7 @@ _Double4 = ctypes.c_double * 4
 class MotorState(ctypes.Structure):
     """What plant and plugin share; the C twin is ``LeoMotors`` in ``_GLUE`` (same field order)."""
 
-    _fields_ = [  # noqa: RUF012 (ctypes declares fields as a class attribute)
+    _fields_ = [
         ("body", ctypes.c_int),
         ("first", ctypes.c_int),  # 1: the next substep is the first after a reset (no earlier rates)
         ("tick", ctypes.c_int),  # substeps done in this control step; the plant sets 0 before each
