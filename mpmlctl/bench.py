@@ -30,20 +30,28 @@ def benchmark(group: str) -> Callable[[Benchmark], Benchmark]:
 
 @dataclass(frozen=True)
 class Figure:
-    """One reported number. ``samples`` are the per-repetition values the number summarises."""
+    """One reported number: a median over ``samples`` (the per-repetition values), or a single reading
+    or a percentile (no samples) taken over ``count`` measurements."""
 
     name: str
     value: float
     unit: str
     samples: tuple[float, ...] = field(default=())
+    count: int = 1
 
     @property
-    def p10(self) -> float:
-        return float(np.percentile(self.samples, 10)) if self.samples else self.value
+    def n(self) -> int:
+        """How many measurements the value comes from."""
+        return len(self.samples) or self.count
 
     @property
-    def p90(self) -> float:
-        return float(np.percentile(self.samples, 90)) if self.samples else self.value
+    def p10(self) -> float | None:
+        """10th percentile of the samples; None when the value has no spread to show (fewer than 2 samples)."""
+        return float(np.percentile(self.samples, 10)) if len(self.samples) > 1 else None
+
+    @property
+    def p90(self) -> float | None:
+        return float(np.percentile(self.samples, 90)) if len(self.samples) > 1 else None
 
     @classmethod
     def rate(cls, name: str, seconds: list[float], per_call: float, unit: str = "steps/s") -> Figure:
@@ -57,7 +65,7 @@ class Figure:
         values = tuple(1e3 * s for s in seconds)
         return [
             cls(f"{prefix}.median", float(np.median(values)), "ms", values),
-            cls(f"{prefix}.p99", float(np.percentile(values, 99)), "ms", values),
+            cls(f"{prefix}.p99", float(np.percentile(values, 99)), "ms", count=len(values)),
         ]
 
     @classmethod

@@ -16,6 +16,7 @@ from pydantic import BaseModel
 
 from mpmlctl.contracts import Controller, Learner, Plant
 from mpmlctl.errors import PluginError
+from mpmlctl.quiet import banners_dropped
 
 Group = Literal["plants", "controllers", "learners"]
 GROUPS: tuple[Group, ...] = get_args(Group)
@@ -72,7 +73,8 @@ def _load(ep: EntryPoint, group: Group) -> type[Any]:
     dist, _ = _describe(ep)
     where = f"{KIND[group]} plugin '{ep.name}' (entry point {ep.value}, distribution {dist})"
     try:
-        cls = ep.load()
+        with banners_dropped():  # pybullet prints its "build time" when imported
+            cls = ep.load()
     except Exception as exc:  # a broken third-party module may raise anything
         raise PluginError(f"{where} failed to import: {type(exc).__name__}: {exc}") from exc
     problems = protocol_problems(cls, group)

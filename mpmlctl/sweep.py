@@ -16,18 +16,19 @@ import json
 import subprocess
 import sys
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
 from mpmlctl.atomic import write_text
 from mpmlctl.errors import ConfigError, RunError
-from mpmlctl.profiles import Profile, apply_overrides, profile_from_dict
+from mpmlctl.profiles import PluginSection, Profile, apply_overrides, parse_override, profile_from_dict
 from mpmlctl.registry import load_plugin
 from mpmlctl.runs import read_progress
 
-FORMAT = 1
+FORMAT = 2
+"""2: a swapped-in learner no longer inherits the base learner's settings; ``set`` is recorded."""
 SIGMA_KEY = "learner.ou_sigma"
 """The exploration-noise field that ``--sigma`` sets (the DPG learners' OU innovation std)."""
 
@@ -78,17 +79,28 @@ def make_cells(base: str, axes: dict[str, list[str]], seeds: int) -> list[Cell]:
     return cells
 
 
-def cell_profile(base: Profile, cell: Cell) -> Profile:
-    """The base profile with the cell's grid values; a learner that needs no controller runs without one."""
-    raw, keys = apply_overrides(base.resolved(), cell.overrides)
-    learner = raw.get("learner", {})
-    if "learner.plugin" in keys and learner.get("plugin") != base.resolved().get("learner", {}).get("plugin"):
-        defaults = load_plugin("learners", learner["plugin"])
-        kept = {k: v for k, v in learner.items() if k == "plugin" or k in defaults.Config.model_fields}
-        raw["learner"] = kept
-        if not getattr(defaults, "needs_controller", True):
+def cell_profile(base: Profile, cell: Cell, overrides: Sequence[str] = ()) -> Profile:
+    """The base profile with the cell's grid values.
+
+    A swapped-in learner starts from its own defaults plus the learner keys given on the command line
+    (``overrides``, the sweep's --set, then the grid's): the base profile's [learner] settings, defaults
+    or not, are those of the base learner. A learner that needs no controller runs without one.
+    """
+    raw, _ = apply_overrides(base.resolved(), cell.overrides)
+    plugin = raw.get("learner", {}).get("plugin")
+    if plugin != _plugin(base.learner):
+        learner = load_plugin("learners", plugin)
+        given = [o for o in (*overrides, *cell.overrides) if parse_override(o)[0][0] == "learner"]
+        explicit = apply_overrides({}, given)[0]["learner"]
+        raw["learner"] = {k: v for k, v in explicit.items() if k == "plugin" or k in learner.Config.model_fields}
+        if not getattr(learner, "needs_controller", True):
             raw.pop("controller", None)
-    return profile_from_dict(raw, cell.profile, f"sweep cell {cell.name}", keys)
+    set_keys = apply_overrides({}, overrides)[1]
+    return profile_from_dict(raw, cell.profile, f"sweep grid point '{cell.profile}'", set_keys)
+
+
+def _plugin(section: PluginSection | None) -> str | None:
+    return None if section is None else section.plugin
 
 
 @dataclass
@@ -98,6 +110,8 @@ class Sweep:
     axes: dict[str, list[str]]
     seeds: int
     steps: int
+    overrides: tuple[str, ...] = ()
+    """The command line's --set overrides (already applied to ``base``)."""
     cells: list[Cell] = field(default_factory=list)
     status: dict[str, dict[str, Any]] = field(default_factory=dict)
 
@@ -119,23 +133,32 @@ class Sweep:
             "axes": self.axes,
             "seeds": self.seeds,
             "steps": self.steps,
+            "set": list(self.overrides),
             "cells": [asdict(c) for c in self.cells],
         }
 
     def prepare(self) -> None:
-        """Write the manifest and the cells' profiles, or check that an existing sweep has the same grid."""
+        """Validate every grid point, check that an existing sweep here has the same grid, then write the
+        manifest and the grid points' profiles (nothing is written when anything is refused)."""
         self.cells = make_cells(self.base.name, self.axes, self.seeds)
+        points = {c.profile: c for c in self.cells}.values()
+        profiles = {self.profile_path(c): cell_profile(self.base, c, self.overrides).to_toml() for c in points}
         wanted = self.manifest()
         if self.manifest_path.is_file():
             found = json.loads(self.manifest_path.read_text(encoding="utf-8"))
+            if found.get("format") != FORMAT:
+                raise ConfigError(
+                    f"{self.folder} holds a sweep of another mpmlctl version (format {found.get('format')},"
+                    f" this one writes {FORMAT}); choose another --out"
+                )
             if {k: v for k, v in found.items() if k != "cells"} != {k: v for k, v in wanted.items() if k != "cells"}:
                 raise ConfigError(
-                    f"{self.folder} holds a different sweep (profile, grid, seeds or steps differ);"
+                    f"{self.folder} holds a different sweep (profile, grid, seeds, steps or --set differ);"
                     " choose another --out or repeat the original command"
                 )
         (self.folder / "profiles").mkdir(parents=True, exist_ok=True)
-        for cell in {c.profile: c for c in self.cells}.values():
-            write_text(self.profile_path(cell), cell_profile(self.base, cell).to_toml())
+        for path, text in profiles.items():
+            write_text(path, text)
         write_text(self.manifest_path, json.dumps(wanted, indent=2))
         self.status = load_status(self.folder)
 
@@ -174,6 +197,19 @@ class Sweep:
         if self.done(cell):
             return self.steps
         return read_progress(self.progress_path(cell))
+
+    def settle(self, cell: Cell, code: int | None, error: str, attempt: int, retries: int) -> str:
+        """Record how attempt ``attempt`` (from 1) of a cell ended and return the new state: done, retrying
+        (killed or crashed, ``code`` None for a lost worker, with retries left) or failed (exit code 2 is
+        a usage error: never retried)."""
+        if code == 0 and self.done(cell):
+            state = "done"
+        elif code != 2 and attempt <= retries:
+            state = "retrying"
+        else:
+            state = "failed"
+        self.record(cell, state, "" if state == "done" else error)
+        return state
 
     def record(self, cell: Cell, state: str, error: str = "") -> None:
         entry = self.status.setdefault(cell.name, {"attempts": 0})
@@ -214,7 +250,8 @@ class Counts:
 Monitor = Callable[[Counts], None]
 
 
-def _last_error(path: Path) -> str:
+def last_error(path: Path) -> str:
+    """The last ``error:`` line of a training log (else its last line), at most 300 characters."""
     try:
         lines = [line for line in path.read_text(encoding="utf-8", errors="replace").splitlines() if line.strip()]
     except OSError:
@@ -245,13 +282,10 @@ def run_local(sweep: Sweep, jobs: int, retries: int, monitor: Monitor | None = N
                     continue
                 del running[name]
                 attempts[name] += 1
-                if code == 0 and sweep.done(cell):
-                    sweep.record(cell, "done")
-                elif code != 2 and attempts[name] <= retries:
-                    sweep.record(cell, "retrying", f"exit code {code}: {_last_error(log)}")
+                state = sweep.settle(cell, code, f"exit code {code}: {last_error(log)}", attempts[name], retries)
+                if state == "retrying":
                     pending.append(cell)
-                else:
-                    sweep.record(cell, "failed", f"exit code {code}: {_last_error(log)}")
+                elif state == "failed":
                     failed.add(name)
             if monitor is not None:
                 monitor(counts(sweep, len(running), failed))

@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+import itertools
 import json
 import os
 import signal
 import subprocess
 import sys
 import time
+import tomllib
 from collections.abc import Callable
 from pathlib import Path
 
@@ -16,7 +18,10 @@ import pytest
 from typer.testing import CliRunner
 
 from mpmlctl.cli import app
+from mpmlctl.profiles import load_profile
+from mpmlctl.registry import load_plugin
 from mpmlctl.runs import load_checkpoint
+from mpmlctl.sweep import SIGMA_KEY, Sweep
 
 BASE = """description = "fast sweep base for tests"
 [plant]
@@ -80,6 +85,25 @@ def test_local_grid_makes_one_run_folder_per_cell(local_sweep: Path) -> None:
     }
     dpg_profile = (local_sweep / "profiles" / "base-dpg-sigma0.1.toml").read_text()
     assert "[controller]" not in dpg_profile and "ou_sigma = 0.1" in dpg_profile
+    assert "failure_reward = -100.0" in dpg_profile  # dpg's own default, not the base mpml's "signal"
+
+
+@pytest.mark.parametrize(("first", "second"), list(itertools.permutations(("cal", "mpml", "dpg"), 2)))
+def test_a_swapped_in_learner_has_its_defaults_and_the_command_lines_keys(
+    first: str, second: str, tmp_path: Path, write_profile: Callable[[str, str], Path]
+) -> None:
+    file_keys = {"failure_reward": -7.0, "alpha": 0.02}  # the base profile's own: they belong to its learner
+    text = BASE.replace('plugin = "pd"', 'plugin = "nmpc"').replace(
+        'plugin = "mpml"', f'plugin = "{first}"\nfailure_reward = -7.0\nalpha = 0.02'
+    )
+    base = load_profile(str(write_profile("base", text)), ["learner.gamma=0.9"])
+    axes = {"learner.plugin": [first, second], SIGMA_KEY: ["0.1"]}
+    Sweep(tmp_path / "sw", base, axes, seeds=1, steps=20, overrides=("learner.gamma=0.9",)).prepare()
+    given = {"gamma": 0.9, "ou_sigma": 0.1}
+    for learner, settings in ((first, file_keys | given), (second, given)):
+        cell = tomllib.loads((tmp_path / "sw" / "profiles" / f"base-{learner}-sigma0.1.toml").read_text())
+        defaults = load_plugin("learners", learner).Config().model_dump(mode="json", exclude_none=True)
+        assert cell["learner"] == {"plugin": learner, **defaults, **settings}
 
 
 def test_summary_table_and_figure(local_sweep: Path, runner: CliRunner) -> None:
@@ -113,6 +137,22 @@ def test_different_grid_in_same_folder_is_refused(local_sweep: Path, runner: Cli
         app, ["sweep", "-p", str(profile), "--sigma", "0.2", "--seeds", "1", "--out", str(local_sweep)]
     )
     assert result.exit_code == 2 and "holds a different sweep" in result.stderr
+
+
+def test_a_bad_grid_value_is_named_and_a_refused_sweep_leaves_nothing(
+    local_sweep: Path, tmp_path: Path, runner: CliRunner, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    profile = str(local_sweep.parent / "base.toml")
+    before = {p: p.stat().st_mtime_ns for p in local_sweep.rglob("*")}
+    existing = runner.invoke(app, ["sweep", "-p", profile, "--sigma", "0.01,x", "--out", str(local_sweep)])
+    assert existing.exit_code == 2 and "'x'" in existing.stderr and "ou_sigma" in existing.stderr
+    assert "different sweep" not in existing.stderr
+    assert before == {p: p.stat().st_mtime_ns for p in local_sweep.rglob("*")}
+    new = runner.invoke(app, ["sweep", "-p", profile, "--sigma", "0.01,x", "--out", str(tmp_path / "new")])
+    assert new.exit_code == 2 and "'x'" in new.stderr and not (tmp_path / "new").exists()
+    monkeypatch.setitem(sys.modules, "ray", None)  # Ray not installed
+    no_ray = runner.invoke(app, ["sweep", "-p", profile, "--executor", "ray", "--out", str(tmp_path / "ray")])
+    assert no_ray.exit_code == 2 and "needs Ray" in no_ray.stderr and not (tmp_path / "ray").exists()
 
 
 def _train_pids(marker: str) -> list[int]:
@@ -155,6 +195,69 @@ def test_interrupted_sweep_resumes_and_killed_cell_is_retried(local_sweep: Path,
     result = CliRunner().invoke(app, ["sweep", "-p", str(base), *GRID, "--jobs", "2", "--out", str(out)])
     assert result.exit_code == 0, result.output
     assert same(cell_results(local_sweep), cell_results(out))
+
+
+def _wait(condition: Callable[[], object], deadline: float) -> object:
+    while time.monotonic() < deadline:
+        found = condition()
+        if found:
+            return found
+        time.sleep(0.02)
+    raise AssertionError("timed out")
+
+
+def _latest_step(out: Path) -> int:
+    return max((int(p.parent.name) for p in out.glob("runs/*/*/checkpoints/0*/meta.json")), default=0)
+
+
+def test_interrupted_ray_sweep_resumes_mid_cell(tmp_path: Path, write_profile: Callable[[str, str], Path]) -> None:
+    pytest.importorskip("ray")
+    marker = f"raykill{os.getpid()}"  # in the cell's profile name: only this test's training processes are killed
+    base = write_profile(marker, BASE.replace('plugin = "pd"', 'plugin = "nmpc"'))
+    grid = ["--learners", "cal", "--seeds", "1", "--steps", "1500", "--jobs", "1"]
+    reference = subprocess.Popen(sweep_process(base, tmp_path / "local", *grid), stdout=subprocess.DEVNULL)
+    out = tmp_path / "ray"
+    driver = subprocess.Popen(
+        sweep_process(base, out, *grid, "--executor", "ray", "--retries", "1"),
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        start_new_session=True,
+    )
+    deadline = time.monotonic() + 240
+
+    def on_worker(resuming: bool) -> list[int]:
+        return [
+            p
+            for p in _train_pids(marker)
+            if _cmdline(p).count("mpmlctl-cell-") and resuming == ("--resume" in _cmdline(p))
+        ]
+
+    try:
+        # A checkpoint reaches the sweep folder while the cell still trains on its worker: kill the training.
+        _wait(lambda: _latest_step(out) > 0 and on_worker(resuming=False), deadline)
+        first = _latest_step(out)
+        for pid in on_worker(resuming=False):
+            os.kill(pid, signal.SIGKILL)
+        # The retry resumes from that checkpoint; interrupt the whole sweep once it has shipped a newer one.
+        _wait(lambda: on_worker(resuming=True), deadline)
+        _wait(lambda: _latest_step(out) > first, deadline)
+    finally:
+        os.killpg(driver.pid, signal.SIGKILL)
+        driver.wait()
+    assert not list(out.glob("runs/*/*/final")) and (out / "runs" / f"{marker}-cal" / "s0" / "run.json").is_file()
+    status = json.loads((out / "status.json").read_text())
+    assert status[f"{marker}-cal/s0"]["attempts"] == 1  # the killed attempt, retried
+    result = CliRunner().invoke(app, ["sweep", "-p", str(base), *grid, "--executor", "ray", "--out", str(out)])
+    assert result.exit_code == 0, result.output
+    assert reference.wait(timeout=240) == 0
+    assert same(cell_results(tmp_path / "local"), cell_results(out))
+
+
+def _cmdline(pid: int) -> str:
+    try:
+        return Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode()
+    except OSError:
+        return ""
 
 
 def test_killed_cell_without_retries_is_marked_failed(tmp_path: Path, base: Path, runner: CliRunner) -> None:

@@ -59,7 +59,18 @@ def command(fn: Callable[P, R]) -> Callable[P, R]:
 
 
 def print_json(data: Any) -> None:
-    typer.echo(json.dumps(data, indent=2, sort_keys=False))
+    """Every --json output: strict JSON, with null for a non-finite number (NaN: no data)."""
+
+    def strict(value: Any) -> Any:
+        if isinstance(value, float) and (value != value or abs(value) == float("inf")):
+            return None
+        if isinstance(value, dict):
+            return {k: strict(v) for k, v in value.items()}
+        if isinstance(value, list | tuple):
+            return [strict(v) for v in value]
+        return value
+
+    typer.echo(json.dumps(strict(data), indent=2, sort_keys=False, allow_nan=False))
 
 
 def main() -> None:

@@ -32,5 +32,10 @@ def bench_command(
     for column in ("figure", "median", "p10", "p90", "n", "unit"):
         table.add_column(column, justify="right" if column not in ("figure", "unit") else "left")
     for f in figures:
-        table.add_row(f.name, f"{f.value:.4g}", f"{f.p10:.4g}", f"{f.p90:.4g}", str(len(f.samples)), f.unit)
+        table.add_row(f.name, _number(f.value), _number(f.p10), _number(f.p90), str(f.n), f.unit)
     console.print(table)
+    console.print("p10/p90: spread over the repetitions of a median; n: measurements behind the figure")
+
+
+def _number(value: float | None) -> str:
+    return "-" if value is None else f"{value:.4g}"

@@ -110,7 +110,11 @@ def sweep_command(
     axes.update(parse_grid(grid))
     if base.learner is None and "learner.plugin" not in axes:
         raise ConfigError(f"profile '{base.name}' has no learner; give --learners or a profile with [learner]")
-    sweep = Sweep(out or Path("sweeps") / base.name, base, axes, seeds, steps or base.training.steps)
+    if executor == "ray":
+        from mpmlctl.sweep_ray import import_ray, run_ray
+
+        import_ray()
+    sweep = Sweep(out or Path("sweeps") / base.name, base, axes, seeds, steps or base.training.steps, tuple(overrides))
     sweep.prepare()
     total = len(sweep.cells) * sweep.steps
     with Progress(
@@ -138,8 +142,6 @@ def sweep_command(
             )
 
         if executor == "ray":
-            from mpmlctl.sweep_ray import run_ray
-
             result = run_ray(sweep, address, jobs, retries, show)
         else:
             result = run_local(sweep, jobs, retries, show)
