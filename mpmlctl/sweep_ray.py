@@ -83,7 +83,7 @@ def units(run: Path) -> dict[str, dict[str, tuple[int, int]]]:
     return found
 
 
-def _changes(run: Path, sent: dict[str, dict[str, tuple[int, int]]]) -> tuple[dict[str, Files], list[str]]:
+def changes(run: Path, sent: dict[str, dict[str, tuple[int, int]]]) -> tuple[dict[str, Files], list[str]]:
     """The units that differ from ``sent`` (read whole; ``sent`` updated), and every unit present."""
     now = units(run)
     changed: dict[str, Files] = {}
@@ -115,7 +115,7 @@ def train_cell(command_tail: list[str], files: Files, run_rel: str, progress_rel
         try:
             while proc.poll() is None:
                 time.sleep(POLL_S)
-                changed, present = _changes(run, sent)
+                changed, present = changes(run, sent)
                 now = read_progress(root / progress_rel)
                 if changed or now != steps:
                     steps = now
@@ -124,7 +124,7 @@ def train_cell(command_tail: list[str], files: Files, run_rel: str, progress_rel
             if proc.poll() is None:
                 proc.kill()
                 proc.wait()
-        changed, present = _changes(run, sent)
+        changed, present = changes(run, sent)
         steps = read_progress(root / progress_rel)
         yield Update(units=changed, present=present, steps=steps, exit=proc.returncode, error=last_error(log))
 
@@ -147,6 +147,9 @@ def mirror(run: Path, update: Update) -> None:
             shutil.rmtree(target)
         os.rename(staging, target)
         fsync_dir(target.parent)
+    if not update["present"]:  # the worker's run folder is gone (a fresh run that failed before any checkpoint)
+        shutil.rmtree(run, ignore_errors=True)
+        return
     for unit in set(units(run)) - set(update["present"]):
         path = run / unit
         if path.is_dir():

@@ -4,11 +4,15 @@ from __future__ import annotations
 
 import json
 
+import numpy as np
 import pytest
+from mpmlctl_plugins.controllers.nmpc import baseline
+from mpmlctl_plugins.controllers.nmpc.config import NmpcConfig
 from typer.testing import CliRunner
 
 from mpmlctl import bench
 from mpmlctl.cli import app
+from mpmlctl.leo import params
 
 LATENCIES = [0.001 * k for k in range(1, 101)]  # 1..100 ms
 
@@ -45,3 +49,12 @@ def test_json_is_strict_and_a_missing_figure_is_null(monkeypatch: pytest.MonkeyP
 
 def reject(constant: str) -> None:
     raise ValueError(f"not JSON: {constant}")
+
+
+def test_the_nmpc_benchmarks_reference_solver_prints_no_casadi_warning(capfd: pytest.CaptureFixture[str]) -> None:
+    x = np.r_[params.START_POSES[0], np.zeros(4)]
+    solver = baseline.plain_sqp(NmpcConfig(), x, hessian="limited-memory")
+    x[5] = np.nan  # an evaluation that gives NaN, as a full step of the one-iteration reference can
+    solver.step(x, params.H_LOW)
+    out, err = capfd.readouterr()
+    assert "NaN detected" not in out + err

@@ -5,6 +5,7 @@ from __future__ import annotations
 import itertools
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -22,6 +23,7 @@ from mpmlctl.profiles import load_profile
 from mpmlctl.registry import load_plugin
 from mpmlctl.runs import load_checkpoint
 from mpmlctl.sweep import SIGMA_KEY, Sweep
+from mpmlctl.sweep_ray import Update, changes, mirror, units
 
 BASE = """description = "fast sweep base for tests"
 [plant]
@@ -215,41 +217,48 @@ def test_interrupted_ray_sweep_resumes_mid_cell(tmp_path: Path, write_profile: C
     marker = f"raykill{os.getpid()}"  # in the cell's profile name: only this test's training processes are killed
     base = write_profile(marker, BASE.replace('plugin = "pd"', 'plugin = "nmpc"'))
     grid = ["--learners", "cal", "--seeds", "1", "--steps", "1500", "--jobs", "1"]
-    reference = subprocess.Popen(sweep_process(base, tmp_path / "local", *grid), stdout=subprocess.DEVNULL)
     out = tmp_path / "ray"
-    driver = subprocess.Popen(
-        sweep_process(base, out, *grid, "--executor", "ray", "--retries", "1"),
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.DEVNULL,
-        start_new_session=True,
+    with (tmp_path / "driver.log").open("wb") as log:
+        driver = subprocess.Popen(
+            sweep_process(base, out, *grid, "--executor", "ray", "--retries", "1"),
+            stdout=subprocess.DEVNULL,
+            stderr=log,
+            start_new_session=True,
+        )
+    reference = subprocess.Popen(
+        sweep_process(base, tmp_path / "local", *grid), stdout=subprocess.DEVNULL, start_new_session=True
     )
     deadline = time.monotonic() + 240
 
     def on_worker(resuming: bool) -> list[int]:
         return [
-            p
-            for p in _train_pids(marker)
-            if _cmdline(p).count("mpmlctl-cell-") and resuming == ("--resume" in _cmdline(p))
+            pid
+            for pid in _train_pids(marker)
+            if "mpmlctl-cell-" in _cmdline(pid) and resuming == ("--resume" in _cmdline(pid))
         ]
 
     try:
         # A checkpoint reaches the sweep folder while the cell still trains on its worker: kill the training.
         _wait(lambda: _latest_step(out) > 0 and on_worker(resuming=False), deadline)
-        first = _latest_step(out)
         for pid in on_worker(resuming=False):
             os.kill(pid, signal.SIGKILL)
-        # The retry resumes from that checkpoint; interrupt the whole sweep once it has shipped a newer one.
+        # The retry resumes from there; interrupt the whole sweep once the retry has shipped a checkpoint.
         _wait(lambda: on_worker(resuming=True), deadline)
-        _wait(lambda: _latest_step(out) > first, deadline)
-    finally:
-        os.killpg(driver.pid, signal.SIGKILL)
+        resumed_at = _latest_step(out)
+        _wait(lambda: _latest_step(out) > resumed_at, deadline)
+        os.killpg(driver.pid, signal.SIGKILL)  # the driver, its Ray cluster and the cell's training
         driver.wait()
-    assert not list(out.glob("runs/*/*/final")) and (out / "runs" / f"{marker}-cal" / "s0" / "run.json").is_file()
-    status = json.loads((out / "status.json").read_text())
-    assert status[f"{marker}-cal/s0"]["attempts"] == 1  # the killed attempt, retried
-    result = CliRunner().invoke(app, ["sweep", "-p", str(base), *grid, "--executor", "ray", "--out", str(out)])
-    assert result.exit_code == 0, result.output
-    assert reference.wait(timeout=240) == 0
+        assert not list(out.glob("runs/*/*/final"))
+        assert json.loads((out / "status.json").read_text())[f"{marker}-cal/s0"]["attempts"] == 1  # killed once
+        assert "Started a local Ray instance" not in (tmp_path / "driver.log").read_text()  # no Ray INFO noise
+        result = CliRunner().invoke(app, ["sweep", "-p", str(base), *grid, "--executor", "ray", "--out", str(out)])
+        assert result.exit_code == 0, result.output
+        assert reference.wait(timeout=240) == 0
+    finally:
+        for process in (driver, reference):  # on a failure: no process of this test is left running
+            if process.poll() is None:
+                os.killpg(process.pid, signal.SIGKILL)
+                process.wait()
     assert same(cell_results(tmp_path / "local"), cell_results(out))
 
 
@@ -300,3 +309,29 @@ def test_grid_over_any_profile_key(tmp_path: Path, base: Path, runner: CliRunner
     assert result.exit_code == 0, result.output
     assert sorted(r["values"]["learner.gamma"] for r in json.loads(result.stdout)) == ["0.9", "0.97"]
     assert "gamma = 0.9\n" in (tmp_path / "g" / "profiles" / "base-gamma0.9.toml").read_text()
+
+
+def test_a_workers_run_folder_is_mirrored_one_checkpoint_at_a_time(tmp_path: Path) -> None:
+    worker, driver = tmp_path / "worker", tmp_path / "driver"
+    for rel in ("run.json", "checkpoints/000000020/meta.json", "checkpoints/000000020/state.npz"):
+        (worker / rel).parent.mkdir(parents=True, exist_ok=True)
+        (worker / rel).write_text(rel)
+    (worker / "checkpoints" / ".000000040.staging").mkdir()  # being written: not shipped yet
+    sent: dict[str, dict[str, tuple[int, int]]] = {}
+
+    def ship() -> Update:
+        shipped, present = changes(worker, sent)
+        update = Update(units=shipped, present=present, steps=0, exit=None, error="")
+        mirror(driver, update)
+        return update
+
+    assert set(ship()["units"]) == {"run.json", "checkpoints/000000020"}
+    os.rename(worker / "checkpoints" / ".000000040.staging", worker / "checkpoints" / "000000040")
+    (worker / "checkpoints" / "000000040" / "meta.json").write_text("40")
+    shutil.rmtree(worker / "checkpoints" / "000000020")  # pruned on the worker
+    assert set(ship()["units"]) == {"checkpoints/000000040"}  # run.json unchanged: not sent again
+    assert units(driver).keys() == units(worker).keys() == {"run.json", "checkpoints/000000040"}
+    assert (driver / "checkpoints" / "000000040" / "meta.json").read_text() == "40"
+    shutil.rmtree(worker)  # a fresh run that failed before its first checkpoint removes its folder
+    ship()
+    assert not driver.exists()

@@ -3,12 +3,14 @@
 A CasADi ``Function`` call from Python costs about 10-20 us; the generated C called through ctypes
 costs about 1-2 us. The shared library is cached on disk under ``$MPMLCTL_CACHE_DIR`` (default
 ``~/.cache/mpmlctl``), keyed by a hash of the generated source and the compiler command, so a
-process compiles a function once per machine. Without a C compiler, calls go through CasADi.
+process compiles a function once per machine. Without a C compiler, calls go through CasADi (with a
+warning, once per process).
 """
 
 from __future__ import annotations
 
 import ctypes
+import functools
 import hashlib
 import os
 import shutil
@@ -41,11 +43,23 @@ def _generate(f: ca.Function, directory: Path) -> str:
     return (directory / name).read_text()
 
 
+@functools.cache
+def _warn_no_compiler(wanted: str | None) -> None:
+    """Once per process (and per $CC): every later function falls back the same way."""
+    missing = f"$CC ({wanted}) is not on PATH" if wanted else "no C compiler (gcc or cc) on PATH"
+    warnings.warn(
+        f"{missing}: CasADi functions run through CasADi's own virtual machine, about 10x slower;"
+        " install gcc or set CC to use compiled C",
+        stacklevel=3,
+    )
+
+
 def build_library(f: ca.Function) -> Path | None:
     """Generate and compile ``f``; return the cached shared library, or None without a C compiler."""
     wanted = os.environ.get("CC")
     compiler = shutil.which(wanted) if wanted else shutil.which("gcc") or shutil.which("cc")
     if compiler is None:
+        _warn_no_compiler(wanted)
         return None
     root = cache_dir()
     root.mkdir(parents=True, exist_ok=True)

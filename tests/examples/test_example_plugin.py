@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -13,11 +14,22 @@ import pytest
 EXAMPLE = Path(__file__).resolve().parents[2] / "docs" / "examples" / "mpmlctl-example-plugin"
 
 
+def tree(folder: Path) -> dict[str, bytes]:
+    return {str(p.relative_to(folder)): p.read_bytes() if p.is_file() else b"" for p in folder.rglob("*")}
+
+
 @pytest.fixture(scope="module")
-def installed(tmp_path_factory: pytest.TempPathFactory) -> dict[str, str]:
+def source_before() -> dict[str, bytes]:
+    return tree(EXAMPLE)
+
+
+@pytest.fixture(scope="module")
+def installed(tmp_path_factory: pytest.TempPathFactory, source_before: dict[str, bytes]) -> dict[str, str]:
     target = tmp_path_factory.mktemp("site")
+    source = tmp_path_factory.mktemp("build") / EXAMPLE.name  # pip builds in the source tree: build a copy
+    shutil.copytree(EXAMPLE, source)
     subprocess.run(
-        [sys.executable, "-m", "pip", "install", "--quiet", "--no-deps", "--target", str(target), str(EXAMPLE)],
+        [sys.executable, "-m", "pip", "install", "--quiet", "--no-deps", "--target", str(target), str(source)],
         check=True,
         capture_output=True,
     )
@@ -55,3 +67,9 @@ def test_passes_the_conformance_check(installed: dict[str, str]) -> None:
     )
     result = subprocess.run([sys.executable, "-c", code], env=installed, capture_output=True, text=True, check=False)
     assert result.returncode == 0, result.stderr
+
+
+def test_installing_leaves_the_source_tree_unchanged(
+    installed: dict[str, str], source_before: dict[str, bytes]
+) -> None:
+    assert tree(EXAMPLE) == source_before

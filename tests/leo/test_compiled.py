@@ -2,13 +2,14 @@
 
 from __future__ import annotations
 
+import warnings
 from pathlib import Path
 
 import casadi as ca
 import numpy as np
 import pytest
 
-from mpmlctl.leo.compiled import CompiledFunction, cache_dir
+from mpmlctl.leo.compiled import CompiledFunction, _warn_no_compiler, cache_dir
 
 
 def _function() -> ca.Function:
@@ -41,7 +42,12 @@ def test_compiled_matches_casadi(tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 def test_without_compiler_falls_back_to_casadi(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setenv("MPMLCTL_CACHE_DIR", str(tmp_path))
     monkeypatch.setenv("CC", "/nonexistent/cc")
-    compiled = CompiledFunction(_function())
+    _warn_no_compiler.cache_clear()
+    with pytest.warns(UserWarning, match=r"\$CC \(/nonexistent/cc\) is not on PATH: .* CasADi's own virtual machine"):
+        compiled = CompiledFunction(_function())
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # once per process: the second function falls back silently
+        assert not CompiledFunction(_function()).native
     assert not compiled.native
     assert not list(tmp_path.glob("*.so"))
     x, u = np.array([0.1, 0.2, 0.3]), np.array([2.0, -1.0])

@@ -47,9 +47,7 @@ QP_OPTIONS: dict[str, dict[str, Any]] = {
 }
 
 
-def plain_sqp(
-    cfg: NmpcConfig, x0: FloatArray, qpsol: str = "qrqp", hessian: str = "exact"
-) -> PlainSqp:
+def plain_sqp(cfg: NmpcConfig, x0: FloatArray, qpsol: str = "qrqp", hessian: str = "exact") -> PlainSqp:
     """Build the reference solver, initialised with every node at ``x0`` and zero controls.
 
     ``qpsol`` is one of ``QP_OPTIONS``; ``hessian`` is sqpmethod's ``hessian_approximation``.
@@ -76,6 +74,7 @@ def plain_sqp(
         "qpsol": qpsol,
         "qpsol_options": {**QP_OPTIONS[qpsol], "error_on_fail": False},
         "error_on_fail": False,
+        "show_eval_warnings": False,  # a full step of the one-iteration reference may leave the model's domain (NaN)
     }
     solver = ca.nlpsol("plain_sqp", "sqpmethod", nlp, options)
     lo, hi = ocp.constraint_bounds(cfg)
