@@ -3,7 +3,7 @@ process pool or on a Ray cluster, resumable, with bounded retries of killed cell
 
 Each cell is an ordinary training run folder, made by ``mpmlctl train`` in its own process:
 
-    <sweep>/sweep.json                 the manifest: base profile, grid, steps, cells
+    <sweep>/sweep.json                 the manifest: base profile, --set overrides, grid, steps, cells
     <sweep>/status.json                per cell: done / failed, attempts, last error
     <sweep>/profiles/<profile>.toml    the resolved profile of each grid point (seeds share it)
     <sweep>/runs/<profile>/s<seed>/    the cell's run folder

@@ -152,6 +152,11 @@ def test_a_bad_grid_value_is_named_and_a_refused_sweep_leaves_nothing(
     assert before == {p: p.stat().st_mtime_ns for p in local_sweep.rglob("*")}
     new = runner.invoke(app, ["sweep", "-p", profile, "--sigma", "0.01,x", "--out", str(tmp_path / "new")])
     assert new.exit_code == 2 and "'x'" in new.stderr and not (tmp_path / "new").exists()
+    (tmp_path / "old").mkdir()
+    (tmp_path / "old" / "sweep.json").write_text(json.dumps({"format": 1}))
+    old = runner.invoke(app, ["sweep", "-p", profile, "--sigma", "0.01", "--out", str(tmp_path / "old")])
+    assert old.exit_code == 2 and "another mpmlctl version (format 1" in old.stderr
+    assert [p.name for p in (tmp_path / "old").iterdir()] == ["sweep.json"]
     monkeypatch.setitem(sys.modules, "ray", None)  # Ray not installed
     no_ray = runner.invoke(app, ["sweep", "-p", profile, "--executor", "ray", "--out", str(tmp_path / "ray")])
     assert no_ray.exit_code == 2 and "needs Ray" in no_ray.stderr and not (tmp_path / "ray").exists()
