@@ -17,6 +17,7 @@ from pydantic import BaseModel
 
 from mpmlctl.contracts import Controller, Learner, Plant
 from mpmlctl.errors import PluginError
+from mpmlctl.quiet import banners_dropped
 
 if TYPE_CHECKING:
     from mpmlctl.profiles import PluginSection, Profile
@@ -140,7 +141,8 @@ def plugin_versions(profile: Profile) -> dict[str, str]:
 def _load(ep: EntryPoint, group: Group) -> type[Any]:
     where = _identity(ep, group)
     try:
-        cls = ep.load()
+        with banners_dropped():  # pybullet prints its "build time" when imported
+            cls = ep.load()
     except Exception as exc:  # a broken third-party module may raise anything
         raise PluginError(f"{where} failed to import: {type(exc).__name__}: {exc}") from exc
     problems = protocol_problems(cls, group)

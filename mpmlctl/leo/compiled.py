@@ -9,6 +9,7 @@ process compiles a function once per machine. Without a C compiler, calls go thr
 from __future__ import annotations
 
 import ctypes
+import functools
 import hashlib
 import os
 import shutil
@@ -42,13 +43,28 @@ def _generate(f: ca.Function, directory: Path) -> str:
     return (directory / name).read_text()
 
 
+def _compiler() -> str | None:
+    wanted = os.environ.get("CC")
+    return shutil.which(wanted) if wanted else shutil.which("gcc") or shutil.which("cc")
+
+
+@functools.cache
+def _warn_no_compiler(wanted: str | None) -> None:
+    """Once per process (and per $CC): every later function falls back the same way."""
+    missing = f"$CC ({wanted}) is not on PATH" if wanted else "no C compiler (gcc or cc) on PATH"
+    warnings.warn(
+        f"{missing}: CasADi functions run through CasADi's own virtual machine, about 10x slower;"
+        " install gcc or set CC to use compiled C",
+        stacklevel=3,
+    )
+
+
 def compile_source(name: str, source: str, link: Sequence[str] = ()) -> Path | None:
     """Compile C ``source`` into a cached shared library ``name_<hash>.so``; None without a C compiler.
 
     ``link`` lists extra libraries to link against (paths). A failed compilation warns and returns None.
     """
-    wanted = os.environ.get("CC")
-    compiler = shutil.which(wanted) if wanted else shutil.which("gcc") or shutil.which("cc")
+    compiler = _compiler()
     if compiler is None:
         return None
     root = cache_dir()
@@ -73,6 +89,9 @@ def compile_source(name: str, source: str, link: Sequence[str] = ()) -> Path | N
 
 def build_library(f: ca.Function) -> Path | None:
     """Generate and compile ``f``; return the cached shared library, or None without a C compiler."""
+    if _compiler() is None:
+        _warn_no_compiler(os.environ.get("CC"))
+        return None
     with tempfile.TemporaryDirectory() as tmp:
         source = _generate(f, Path(tmp))
     return compile_source(f.name(), source)
