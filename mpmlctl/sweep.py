@@ -1,12 +1,14 @@
 """Sweeps: a grid of training runs (learner x sigma x seed, plus any profile key), run by a local
 process pool or on a Ray cluster, resumable, with bounded retries of killed cells.
 
-Each cell is an ordinary training run folder, made by ``mpmlctl train`` in its own process:
+Each cell is an ordinary training run folder, made by ``mpmlctl train``; the local executor packs
+several cells into one process, trained in lock step (``mpmlctl.lockstep``):
 
     <sweep>/sweep.json                 the manifest: base profile, --set overrides, grid, steps, cells
     <sweep>/status.json                per cell: done / failed, attempts, last error
     <sweep>/profiles/<profile>.toml    the resolved profile of each grid point (seeds share it)
     <sweep>/runs/<profile>/s<seed>/    the cell's run folder
+    <sweep>/batches/<cell>.json        the cells one process trains in lock step (``--batch``)
 """
 
 from __future__ import annotations
@@ -29,6 +31,8 @@ from mpmlctl.runs import read_progress
 
 FORMAT = 2
 """2: a swapped-in learner no longer inherits the base learner's settings; ``set`` is recorded."""
+MAX_BATCH = 10
+"""Cells trained in lock step in one process at the most, by default."""
 SIGMA_KEY = "learner.ou_sigma"
 """The exploration-noise field that ``--sigma`` sets (the DPG learners' OU innovation std)."""
 
@@ -193,6 +197,28 @@ class Sweep:
             *tail,
         ]
 
+    def batch_command(self, cells: Sequence[Cell]) -> list[str]:
+        """One ``mpmlctl train`` process for several cells, trained in lock step (``train --cells``).
+
+        The list of cells is written next to their run folders; a started cell is resumed.
+        """
+        if len(cells) == 1:
+            return self.command(cells[0])
+        listing = [
+            {
+                "profile": str(self.profile_path(c)),
+                "seed": c.seed,
+                "steps": self.steps,
+                "run_dir": str(self.run_dir(c)),
+                "progress": str(self.progress_path(c)),
+            }
+            for c in cells
+        ]
+        path = self.folder / "batches" / f"{cells[0].name.replace('/', '-')}.json"
+        path.parent.mkdir(exist_ok=True)
+        write_text(path, json.dumps(listing, indent=2))
+        return [sys.executable, "-m", "mpmlctl", "train", "--cells", str(path)]
+
     def progress_steps(self, cell: Cell) -> int:
         if self.done(cell):
             return self.steps
@@ -202,7 +228,7 @@ class Sweep:
         """Record how attempt ``attempt`` (from 1) of a cell ended and return the new state: done, retrying
         (killed or crashed, ``code`` None for a lost worker, with retries left) or failed (exit code 2 is
         a usage error: never retried)."""
-        if code == 0 and self.done(cell):
+        if self.done(cell):  # its final checkpoint is written last: done, whatever its batch's exit code
             state = "done"
         elif code != 2 and attempt <= retries:
             state = "retrying"
@@ -260,40 +286,54 @@ def last_error(path: Path) -> str:
     return (errors or lines or [""])[-1][:300]
 
 
-def run_local(sweep: Sweep, jobs: int, retries: int, monitor: Monitor | None = None) -> Counts:
-    """Run the pending cells as ``mpmlctl train`` processes, ``jobs`` at a time; retry killed ones."""
+def default_batch(cells: int, jobs: int) -> int:
+    """Cells per process: the pending cells spread evenly over the jobs, at most ``MAX_BATCH`` each."""
+    return max(1, min(MAX_BATCH, -(-cells // max(jobs, 1))))
+
+
+def run_local(
+    sweep: Sweep, jobs: int, retries: int, monitor: Monitor | None = None, batch: int | None = None
+) -> Counts:
+    """Run the pending cells as ``mpmlctl train`` processes of ``batch`` cells each (trained in lock step),
+    ``jobs`` processes at a time; retry the cells of a killed process."""
     pending = [c for c in sweep.cells if not sweep.done(c)]
-    running: dict[str, tuple[Cell, subprocess.Popen[bytes], Path]] = {}
+    size = batch or default_batch(len(pending), jobs)
+    running: list[tuple[list[Cell], subprocess.Popen[bytes], Path]] = []
     failed: set[str] = set()
     attempts = {c.name: 0 for c in pending}
     try:
         while pending or running:
             while pending and len(running) < jobs:
-                cell = pending.pop(0)
-                sweep.run_dir(cell).parent.mkdir(parents=True, exist_ok=True)
-                log = sweep.run_dir(cell).parent / f".s{cell.seed}.log"
+                cells, pending = pending[:size], pending[size:]
+                for cell in cells:
+                    sweep.run_dir(cell).parent.mkdir(parents=True, exist_ok=True)
+                log = sweep.run_dir(cells[0]).parent / f".s{cells[0].seed}.log"
                 with log.open("ab") as handle:
-                    proc = subprocess.Popen(sweep.command(cell), stdout=subprocess.DEVNULL, stderr=handle)
-                running[cell.name] = (cell, proc, log)
-                sweep.record(cell, "running")
-            for name, (cell, proc, log) in list(running.items()):
+                    proc = subprocess.Popen(sweep.batch_command(cells), stdout=subprocess.DEVNULL, stderr=handle)
+                running.append((cells, proc, log))
+                for cell in cells:
+                    sweep.record(cell, "running")
+            for job in list(running):
+                cells, proc, log = job
                 code = proc.poll()
                 if code is None:
                     continue
-                del running[name]
-                attempts[name] += 1
-                state = sweep.settle(cell, code, f"exit code {code}: {last_error(log)}", attempts[name], retries)
-                if state == "retrying":
-                    pending.append(cell)
-                elif state == "failed":
-                    failed.add(name)
+                running.remove(job)
+                for cell in cells:
+                    attempts[cell.name] += 1
+                    error = f"exit code {code}: {last_error(log)}"
+                    state = sweep.settle(cell, code, error, attempts[cell.name], retries)
+                    if state == "retrying":
+                        pending.append(cell)
+                    elif state == "failed":
+                        failed.add(cell.name)
             if monitor is not None:
-                monitor(counts(sweep, len(running), failed))
+                monitor(counts(sweep, sum(len(cells) for cells, _, _ in running), failed))
             time.sleep(0.05)
     finally:
-        for _, proc, _ in running.values():
+        for _, proc, _ in running:
             proc.terminate()
-        for _, proc, _ in running.values():
+        for _, proc, _ in running:
             proc.wait()
     return counts(sweep, 0, failed)
 

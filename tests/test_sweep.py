@@ -125,6 +125,19 @@ def test_ray_gives_identical_cells(local_sweep: Path, tmp_path: Path, base: Path
     assert same(cell_results(local_sweep), cell_results(tmp_path / "ray"))
 
 
+def test_cells_packed_into_lock_step_batches_equal_cells_run_one_per_process(
+    local_sweep: Path, tmp_path: Path, base: Path
+) -> None:
+    for batch in ("1", "3"):
+        out = tmp_path / f"batch{batch}"
+        result = CliRunner().invoke(app, ["sweep", "-p", str(base), *GRID, "--batch", batch, "--out", str(out)])
+        assert result.exit_code == 0, result.output
+        assert same(cell_results(local_sweep), cell_results(out))
+        assert (batch == "1") != any((out / "batches").glob("*.json"))
+    refused = CliRunner().invoke(app, ["sweep", "-p", str(base), *GRID, "--batch", "2", "--executor", "ray"])
+    assert refused.exit_code == 2 and "--batch" in refused.stderr
+
+
 def test_rerun_skips_completed_cells(local_sweep: Path, runner: CliRunner) -> None:
     before = {p: p.stat().st_mtime_ns for p in local_sweep.glob("runs/*/*/final/meta.json")}
     profile = local_sweep.parent / "base.toml"
@@ -277,8 +290,9 @@ def _cmdline(pid: int) -> str:
 def test_killed_cell_without_retries_is_marked_failed(tmp_path: Path, base: Path, runner: CliRunner) -> None:
     out = tmp_path / "failing"
     cmd = sweep_process(
-        base, out, "--learners", "cal", "--seeds", "2", "--steps", "120", "--jobs", "1", "--retries", "0", "--json"
-    )
+        base, out, "--learners", "cal", "--seeds", "2", "--steps", "120", "--jobs", "1", "--retries", "0", "--json",
+        "--batch", "1",  # one cell per process: killing the process kills just that cell
+    )  # fmt: skip
     driver = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
     deadline = time.monotonic() + 120
     killed = False

@@ -84,6 +84,13 @@ def sweep_command(
     address: str | None = typer.Option(None, "--address", help="Ray cluster: auto or ray://host:port."),
     jobs: int = typer.Option(os.cpu_count() or 1, "--jobs", min=1, help="Cells at a time (local: processes)."),
     retries: int = typer.Option(2, "--retries", min=0, help="Retries of a killed or crashed cell."),
+    batch: int | None = typer.Option(
+        None,
+        "--batch",
+        min=1,
+        max=256,
+        help="Local: cells per process, trained in lock step (default: the cells spread over --jobs, at most 10).",
+    ),
     out: Path | None = typer.Option(None, "--out", help="Sweep folder (default: sweeps/<profile>)."),
     summary: Path | None = typer.Option(None, "--summary", help="Only print the summary of this sweep folder."),
     json_out: bool = JSON_OPTION,
@@ -96,12 +103,16 @@ def sweep_command(
         raise ConfigError("sweep needs --profile NAME (or --summary DIR)")
     if executor not in ("local", "ray"):
         raise ConfigError(f"--executor '{executor}': expected local or ray")
+    if batch is not None and executor == "ray":
+        raise ConfigError("--batch packs cells into local processes; on Ray each cell is its own task (drop --batch)")
     base = load_profile(profile, overrides)
-    if getattr(load_plugin("plants", base.plant.plugin), "realtime", False) and (jobs > 1 or executor == "ray"):
-        raise ConfigError(
-            f"profile '{base.name}' drives a real robot: a sweep on it runs one cell at a time"
-            " (--jobs 1, --executor local)"
-        )
+    if getattr(load_plugin("plants", base.plant.plugin), "realtime", False):
+        if jobs > 1 or executor == "ray" or (batch or 1) > 1:
+            raise ConfigError(
+                f"profile '{base.name}' drives a real robot: a sweep on it runs one cell at a time"
+                " (--jobs 1, --batch 1, --executor local)"
+            )
+        batch = 1
     axes: dict[str, list[str]] = {}
     if learners:
         axes["learner.plugin"] = _csv(learners)
@@ -144,7 +155,7 @@ def sweep_command(
         if executor == "ray":
             result = run_ray(sweep, address, jobs, retries, show)
         else:
-            result = run_local(sweep, jobs, retries, show)
+            result = run_local(sweep, jobs, retries, show, batch)
         show(result)
     print_summary(sweep.folder, json_out)
     if result.failed:

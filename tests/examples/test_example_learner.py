@@ -47,7 +47,9 @@ def train(env: dict[str, str], out: Path, *args: str) -> Path:
 
 
 def greedy_rows(env: dict[str, str], source: Path) -> list[dict[str, object]]:
-    rows: list[dict[str, object]] = json.loads(mpmlctl(env, "eval", str(source), "--json").stdout)["episodes"]
+    """The greedy episodes of a run or a policy file, played again on the plant (not read from a record)."""
+    rerun = ["--rerun"] if source.is_dir() else []
+    rows: list[dict[str, object]] = json.loads(mpmlctl(env, "eval", str(source), *rerun, "--json").stdout)["episodes"]
     return [{k: v for k, v in row.items() if k != "source"} for row in rows]
 
 
