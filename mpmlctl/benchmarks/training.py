@@ -104,7 +104,7 @@ def bench_train(ctx: BenchContext) -> list[Figure]:
 
 @benchmark("eval")
 def bench_eval(ctx: BenchContext) -> list[Figure]:
-    """``mpmlctl eval`` of 10 short sim-mpml runs (2 greedy test episodes each)."""
+    """``mpmlctl eval`` of 10 short sim-mpml runs: from their records, and re-running their 2 greedy episodes."""
     with tempfile.TemporaryDirectory() as tmp:
         for seed in range(10):
             _mpmlctl(
@@ -120,8 +120,10 @@ def bench_eval(ctx: BenchContext) -> list[Figure]:
                 "--set",
                 "training.test_every_episodes=1",
             )
-        samples = [_mpmlctl("eval", tmp, "--json") for _ in range(1 if ctx.quick else 3)]
-    return [Figure.seconds("eval.10runs_s", samples)]
+        repeats = 1 if ctx.quick else 3
+        recorded = [_mpmlctl("eval", tmp, "--json") for _ in range(repeats)]
+        rerun = [_mpmlctl("eval", tmp, "--rerun", "--json") for _ in range(repeats)]
+    return [Figure.seconds("eval.10runs_s", recorded), Figure.seconds("eval.10runs_rerun_s", rerun)]
 
 
 @benchmark("sweep")
