@@ -110,6 +110,10 @@ class CompiledFunction:
         self._w = self._w_buf.ctypes.data_as(_DoubleP)
 
     def __call__(self, *args: FloatArray) -> list[FloatArray]:
+        return [o.copy() for o in self.call_views(*args)]
+
+    def call_views(self, *args: FloatArray) -> list[FloatArray]:
+        """Like calling, but returns the output buffers themselves: valid until the next call."""
         if len(args) != self._n_in:
             raise ValueError(f"{self.name} takes {self._n_in} inputs, got {len(args)}")
         if not self.native:
@@ -119,4 +123,4 @@ class CompiledFunction:
             buf[:] = a
         if self._fn(self._arg, self._res, self._iw, self._w, 0) != 0:
             raise FloatingPointError(f"{self.name}: the compiled function reported an error")
-        return [o.copy() for o in self._out]
+        return self._out

@@ -6,7 +6,7 @@ See docs/nmpc.md for the formulation, the integrator and QP choices (with measur
 from __future__ import annotations
 
 import time
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from typing import ClassVar
 
 import numpy as np
@@ -56,16 +56,57 @@ class NmpcController:
         self._info = {"fallback": 0.0, "fallback_total": 0.0, "qp_iter": float(iterations)}
 
     def act(self, obs: Observation, h_ref: float) -> FloatArray:
+        return type(self).act_batch([self], [obs], [h_ref])[0]
+
+    @classmethod
+    def act_batch(
+        cls, controllers: Sequence[NmpcController], obs: Sequence[Observation], h_ref: Sequence[float]
+    ) -> list[FloatArray]:
+        """``act`` of every controller, with one compiled call per config for all of them.
+
+        Each controller gets exactly what its own ``act`` would give (the mapped call runs the same
+        C per controller; the QPs are solved one by one). Its ``step_ms`` (and the ``max_step_ms``
+        time-out) counts the whole shared compiled call of its config plus its own QP and bookkeeping.
+        """
+        if not len(controllers) == len(obs) == len(h_ref):
+            raise ActionError(
+                f"nmpc: act_batch needs one observation and one h_ref per controller, got "
+                f"{len(controllers)} controllers, {len(obs)} observations and {len(h_ref)} setpoints"
+            )
+        states = [cls._state(o) for o in obs]  # every shape is checked before any controller changes
+        own = [0.0] * len(controllers)
+        groups: dict[int, list[int]] = {}
+        backups: list[State | None] = []
+        for i, (ctrl, x0, h) in enumerate(zip(controllers, states, h_ref, strict=True)):
+            start = time.perf_counter()
+            if not ctrl._started:
+                ctrl.reset(obs[i], h)
+            backups.append(ctrl.rti.snapshot() if ctrl.config.max_step_ms is not None else None)
+            if np.all(np.isfinite(x0)) and np.isfinite(h):
+                groups.setdefault(id(ctrl.rti.batched), []).append(i)
+            own[i] = time.perf_counter() - start
+        outputs: dict[int, list[FloatArray]] = {}
+        shared = [0.0] * len(controllers)
+        for members in groups.values():
+            start = time.perf_counter()
+            batched = controllers[members[0]].rti.batched
+            results = batched([controllers[i].rti.inputs(states[i], h_ref[i]) for i in members])
+            elapsed = time.perf_counter() - start
+            for i, out in zip(members, results, strict=True):
+                outputs[i], shared[i] = out, elapsed
+        return [
+            ctrl._finish(outputs.get(i), backups[i], shared[i], own[i])
+            for i, ctrl in enumerate(controllers)
+        ]
+
+    def _finish(
+        self, outputs: list[FloatArray] | None, backup: State | None, shared_s: float, own_s: float
+    ) -> FloatArray:
+        """The rest of one ``act`` after the compiled call (``outputs`` None: nothing was evaluated)."""
         start = time.perf_counter()
-        x0 = self._state(obs)
-        if not self._started:
-            self.reset(obs, h_ref)
+        report = self.rti.step(outputs) if outputs is not None else None
         limit = self.config.max_step_ms
-        backup = self.rti.snapshot() if limit is not None else None
-        report = None
-        if np.all(np.isfinite(x0)) and np.isfinite(h_ref):
-            report = self.rti.iterate(x0, h_ref)
-        elapsed_ms = 1e3 * (time.perf_counter() - start)
+        elapsed_ms = 1e3 * (shared_s + own_s + time.perf_counter() - start)
         timed_out = limit is not None and elapsed_ms > limit
         if timed_out and backup is not None:
             self.rti.restore(backup)
@@ -81,7 +122,10 @@ class NmpcController:
             "qp_iter": float(report.qp_iter if report else 0),
             "step_norm": float(report.step_norm if report else 0.0),
             "defect": float(report.defect if report else 0.0),
-            "step_ms": 1e3 * (time.perf_counter() - start),
+            "step_ms": 1e3 * (shared_s + own_s + time.perf_counter() - start),
+            "compiled_ms": 1e3 * shared_s,
+            "condense_ms": 1e3 * (self.rti.seconds["condense"] if outputs is not None else 0.0),
+            "qp_ms": 1e3 * (self.rti.seconds["qp"] if outputs is not None else 0.0),
         }
         return u
 

@@ -1,4 +1,4 @@
-"""Compile the NMPC's CasADi functions to C once per machine.
+"""Compile the NMPC's CasADi function to C once per machine, also mapped over a batch of controllers.
 
 The generated C is compiled with gcc and cached on disk by ``mpmlctl.leo.compiled`` (cache dir
 ``$MPMLCTL_CACHE_DIR`` or ``~/.cache/mpmlctl``, keyed by a hash of the generated source, the compiler
@@ -8,7 +8,7 @@ builds never see a partial library). A second process only regenerates the sourc
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 
 import casadi as ca
 import numpy as np
@@ -17,20 +17,70 @@ from mpmlctl.contracts import FloatArray
 from mpmlctl.leo.compiled import CompiledFunction
 
 NativeFunction = Callable[..., list[FloatArray]]
-"""Called with flat float arrays (CasADi column-major), returns flat arrays."""
+"""Called with flat float arrays (CasADi column-major), returns flat arrays (possibly reused buffers)."""
+
+MAX_CHUNK = 64
+"""The largest mapped size; a batch is split into power-of-two chunks up to this (10 = 8 + 2)."""
 
 
 def native(f: ca.Function, compile: bool) -> tuple[NativeFunction, bool]:
     """``f`` as a numpy callable: compiled C when ``compile`` (and a C compiler exists), else CasADi's VM.
 
-    Returns the callable and whether it runs compiled code.
+    Returns the callable and whether it runs compiled code. The compiled callable returns its own
+    output buffers, which the next call overwrites.
     """
     if compile:
         compiled = CompiledFunction(f)
-        return compiled, compiled.native
+        return compiled.call_views, compiled.native
 
     def call(*args: FloatArray) -> list[FloatArray]:
         out = f.call([np.asarray(a, dtype=float) for a in args])
         return [np.asarray(o, dtype=float).ravel(order="F") for o in out]
 
     return call, False
+
+
+def chunks(size: int) -> list[int]:
+    """``size`` as a sum of powers of two up to ``MAX_CHUNK``, largest first."""
+    parts = []
+    while size:
+        b = min(MAX_CHUNK, 1 << (size.bit_length() - 1))
+        parts.append(b)
+        size -= b
+    return parts
+
+
+class Batched:
+    """``f`` evaluated for many instances: one call of ``f.map(b)`` per chunk of b instances.
+
+    A mapped function runs the same generated C per instance, so every instance gets exactly the
+    outputs a call of ``f`` alone gives. Each chunk size is built (and disk-cached) on first use.
+    """
+
+    def __init__(self, f: ca.Function, compile: bool) -> None:
+        self.function = f
+        self.compile = compile
+        self._by_size: dict[int, NativeFunction] = {}
+        self.compiled = self._sized(1)[1]
+
+    def _sized(self, b: int) -> tuple[NativeFunction, bool]:
+        built = native(self.function if b == 1 else self.function.map(b), self.compile)
+        self._by_size[b] = built[0]
+        return built
+
+    def __call__(self, inputs: Sequence[Sequence[FloatArray]]) -> list[list[FloatArray]]:
+        """``inputs[i]`` are instance i's flat inputs; returns instance i's flat outputs (views).
+
+        The views stay valid until the next call.
+        """
+        results: list[list[FloatArray]] = []
+        start = 0
+        for b in chunks(len(inputs)):
+            call = self._by_size.get(b) or self._sized(b)[0]
+            part = inputs[start : start + b]
+            args = [a[0] if b == 1 else np.concatenate(a) for a in zip(*part, strict=True)]
+            out = call(*args)
+            for m in range(b):
+                results.append([o[m * (o.size // b) : (m + 1) * (o.size // b)] for o in out])
+            start += b
+        return results

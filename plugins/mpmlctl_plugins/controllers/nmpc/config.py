@@ -38,10 +38,10 @@ class NmpcConfig(BaseModel):
         "(explicit; needs steps <= ~10 ms on this stiff model), name.",
     )
     integrator_steps: int = Field(
-        3, ge=1, le=50, description="Integrator steps per shooting interval (rk4 needs >= 10 at 0.1 s), 1."
+        2, ge=1, le=50, description="Integrator steps per shooting interval (rk4 needs >= 10 at 0.1 s), 1."
     )
     newton_iterations: int = Field(
-        4, ge=1, le=20, description="Simplified Newton iterations per Radau step (ignored by rk4), 1."
+        3, ge=1, le=20, description="Simplified Newton iterations per Radau step (ignored by rk4), 1."
     )
     init_iterations: int = Field(10, ge=0, le=200, description="RTI iterations at episode start (reset), 1.")
     control_period: float = Field(

@@ -31,7 +31,7 @@ NC = 9
 CONSTRAINT_SCALE = np.array([1.0] * 8 + [0.01])
 """A slack of 1 means 1 rad, 1 rad/s or 0.01 m of violation."""
 
-# 2-stage Radau IIA (order 3, L-stable, stiffly accurate): Butcher matrix and its square.
+# 2-stage Radau IIA (order 3, L-stable, stiffly accurate): Butcher matrix, nodes and the matrix squared.
 _RADAU_A = np.array([[5.0 / 12.0, -1.0 / 12.0], [3.0 / 4.0, 1.0 / 4.0]])
 _RADAU_C = _RADAU_A.sum(axis=1)
 _RADAU_A2 = _RADAU_A @ _RADAU_A
@@ -74,50 +74,57 @@ def _acceleration_jacobian(rhs: ca.Function) -> ca.Function:
     return ca.Function("acc", [x, u], [a, ca.jacobian(a, ca.vertcat(x, u))])
 
 
-def _gauss_solve(n: int, k: int) -> ca.Function:
-    """``solve(M, B) -> M^-1 B`` by Gaussian elimination without pivoting (SX, n x n).
+def _lu_factor(n: int) -> ca.Function:
+    """``lu(M) -> LU``: Doolittle LU without pivoting (SX, n x n), L (unit diagonal) below, U on and above.
 
     Used on I - h (A kron J)-type matrices whose diagonal is dominated by 1 + h a_ii (damping) > 0.
     """
     M = ca.SX.sym("M", n, n)
-    B = ca.SX.sym("B", n, k)
     a = [[M[i, j] for j in range(n)] for i in range(n)]
-    b = [[B[i, j] for j in range(k)] for i in range(n)]
     for p in range(n):
         inv = 1.0 / a[p][p]
         for i in range(p + 1, n):
-            factor = a[i][p] * inv
+            a[i][p] = a[i][p] * inv
             for j in range(p + 1, n):
-                a[i][j] = a[i][j] - factor * a[p][j]
-            for j in range(k):
-                b[i][j] = b[i][j] - factor * b[p][j]
-    x: list[list[Any]] = [[0.0] * k for _ in range(n)]
+                a[i][j] = a[i][j] - a[i][p] * a[p][j]
+    return ca.Function(f"lu_{n}", [M], [ca.vertcat(*[ca.horzcat(*row) for row in a])])
+
+
+def _lu_solve(n: int, k: int) -> ca.Function:
+    """``solve(LU, B) -> M^-1 B`` from the packed factors of ``_lu_factor`` (SX, B n x k)."""
+    LU = ca.SX.sym("LU", n, n)
+    B = ca.SX.sym("B", n, k)
+    y: list[list[Any]] = [[B[i, j] for j in range(k)] for i in range(n)]
+    for i in range(n):
+        for m in range(i):
+            y[i] = [y[i][j] - LU[i, m] * y[m][j] for j in range(k)]
     for i in reversed(range(n)):
-        for j in range(k):
-            s = b[i][j]
-            for m in range(i + 1, n):
-                s = s - a[i][m] * x[m][j]
-            x[i][j] = s / a[i][i]
-    return ca.Function(f"gauss_solve_{n}_{k}", [M, B], [ca.vertcat(*[ca.horzcat(*row) for row in x])])
+        for m in range(i + 1, n):
+            y[i] = [y[i][j] - LU[i, m] * y[m][j] for j in range(k)]
+        y[i] = [y[i][j] / LU[i, i] for j in range(k)]
+    return ca.Function(f"lu_solve_{n}_{k}", [LU, B], [ca.vertcat(*[ca.horzcat(*row) for row in y])])
 
 
 def _radau_interval(rhs: ca.Function, cfg: NmpcConfig, sensitivities: bool = True) -> ca.Function:
     """One shooting interval by Radau IIA steps, with sensitivities by the implicit function theorem.
 
     The position stages are eliminated (Kq_i = qdot + h sum_j a_ij Kv_j), so each step solves only for
-    the two stage accelerations (8 unknowns) by ``newton_iterations`` simplified Newton steps with the
-    Jacobian at the step start. The sensitivity uses the Jacobians at the final stage points; the last
-    stage is the next step's start, so its Jacobian is reused there.
+    the stage accelerations (4 per stage) by ``newton_iterations`` simplified Newton steps with the
+    Jacobian at the step start (its LU factors computed once per step). The sensitivity uses the
+    Jacobians at the final stage points; the last stage is the next step's start, so its Jacobian is
+    reused there.
     """
+    A, c, A2 = _RADAU_A, _RADAU_C, _RADAU_A2
+    s = len(c)
     acc = _acceleration_jacobian(rhs)
     xs = ca.SX.sym("x", NX)
     us = ca.SX.sym("u", NU)
     # Value only: a call computes every output, so the Newton iterations must not call ``acc``.
     acc_value = ca.Function("acc_value", [xs, us], [rhs(xs, us)[NQ:]])
-    solve1 = _gauss_solve(2 * NQ, 1)
-    solve12 = _gauss_solve(2 * NQ, NX + NU)
+    lu = _lu_factor(NQ * s)
+    solve1 = _lu_solve(NQ * s, 1)
+    solve12 = _lu_solve(NQ * s, NX + NU)
     h = cfg.interval_s / cfg.integrator_steps
-    A, c, A2 = _RADAU_A, _RADAU_C, _RADAU_A2
     x = ca.MX.sym("x", NX)
     u = ca.MX.sym("u", NU)
     q, v = x[:NQ], x[NQ:]
@@ -125,53 +132,47 @@ def _radau_interval(rhs: ca.Function, cfg: NmpcConfig, sensitivities: bool = Tru
     E = ca.horzcat(ca.MX.zeros(NU, NX), ca.MX.eye(NU))
     I4 = ca.MX.eye(NQ)
 
+    def combine(coefficients: np.ndarray, k: list[Any]) -> Any:
+        return sum((coefficients[j] * k[j] for j in range(s)), start=0 * k[0])
+
     def stages(q: Any, v: Any, kv: list[Any]) -> list[tuple[Any, Any]]:
-        return [
-            (
-                q + h * c[i] * v + h * h * (A2[i, 0] * kv[0] + A2[i, 1] * kv[1]),
-                v + h * (A[i, 0] * kv[0] + A[i, 1] * kv[1]),
-            )
-            for i in range(2)
-        ]
+        return [(q + h * c[i] * v + h * h * combine(A2[i], kv), v + h * combine(A[i], kv)) for i in range(s)]
 
     def newton_matrix(jq: list[Any], jv: list[Any]) -> Any:
-        rows = []
-        for i in range(2):
-            rows.append(
+        return ca.vertcat(
+            *[
                 ca.horzcat(
-                    *[(I4 if i == j else 0) - h * h * A2[i, j] * jq[i] - h * A[i, j] * jv[i] for j in range(2)]
+                    *[(I4 if i == j else 0) - h * h * A2[i, j] * jq[i] - h * A[i, j] * jv[i] for j in range(s)]
                 )
-            )
-        return ca.vertcat(*rows)
+                for i in range(s)
+            ]
+        )
 
     a0, J0 = acc(ca.vertcat(q, v), u)
     for _ in range(cfg.integrator_steps):
-        M0 = newton_matrix([J0[:, :NQ]] * 2, [J0[:, NQ:NX]] * 2)
-        kv = [a0, a0]
+        factors = lu(newton_matrix([J0[:, :NQ]] * s, [J0[:, NQ:NX]] * s))
+        kv = [a0] * s
         for _ in range(cfg.newton_iterations):
             g = ca.vertcat(*[kv[i] - acc_value(ca.vertcat(*st), u) for i, st in enumerate(stages(q, v, kv))])
-            step = solve1(M0, g)
-            kv = [kv[0] - step[:NQ], kv[1] - step[NQ:]]
+            step = solve1(factors, g)
+            kv = [kv[i] - step[NQ * i : NQ * (i + 1)] for i in range(s)]
         st = stages(q, v, kv)
         if not sensitivities:
-            q, v = st[1]
+            q, v = st[-1]
             a0, J0 = acc(ca.vertcat(q, v), u)
             continue
-        evaluated = [acc(ca.vertcat(*s), u) for s in st]
+        evaluated = [acc(ca.vertcat(*point), u) for point in st]
         jac = [e[1] for e in evaluated]
         jq = [j[:, :NQ] for j in jac]
         jv = [j[:, NQ:NX] for j in jac]
         ju = [j[:, NX:] for j in jac]
         Sq, Sv = S[:NQ, :], S[NQ:, :]
-        rhs_sens = ca.vertcat(*[jq[i] @ (Sq + h * c[i] * Sv) + jv[i] @ Sv + ju[i] @ E for i in range(2)])
-        dkv = solve12(newton_matrix(jq, jv), rhs_sens)
-        dk = [dkv[:NQ, :], dkv[NQ:, :]]
-        q, v = st[1]  # stiffly accurate: the last stage is the step's end point
-        a0, J0 = evaluated[1]  # ... so its Jacobian is the next step's Newton Jacobian
-        S = ca.vertcat(
-            Sq + h * Sv + h * h * (A2[1, 0] * dk[0] + A2[1, 1] * dk[1]),
-            Sv + h * (A[1, 0] * dk[0] + A[1, 1] * dk[1]),
-        )
+        rhs_sens = ca.vertcat(*[jq[i] @ (Sq + h * c[i] * Sv) + jv[i] @ Sv + ju[i] @ E for i in range(s)])
+        dkv = solve12(lu(newton_matrix(jq, jv)), rhs_sens)
+        dk = [dkv[NQ * i : NQ * (i + 1), :] for i in range(s)]
+        q, v = st[-1]  # stiffly accurate: the last stage is the step's end point
+        a0, J0 = evaluated[-1]  # ... so its Jacobian is the next step's Newton Jacobian
+        S = ca.vertcat(Sq + h * Sv + h * h * combine(A2[-1], dk), Sv + h * combine(A[-1], dk))
     if not sensitivities:
         return ca.Function("interval_end", [x, u], [ca.vertcat(q, v)], ["x", "u"], ["x_next"])
     return ca.Function("interval", [x, u], [ca.vertcat(q, v), S], ["x", "u"], ["x_next", "sens"])
@@ -230,11 +231,10 @@ def linearization(rhs: ca.Function, cfg: NmpcConfig) -> ca.Function:
     Xn, S = interval_function(rhs, cfg).map(n)(X[:, :n], U)
     R, Rjac = residuals(cfg).map(n)(X[:, 1:], ca.repmat(href, 1, n))
     C, Cjac = path_constraints().map(n)(X[:, 1:])
-    outputs = [Xn, S, R, Rjac, C, Cjac]
     return ca.Function(
         "nmpc_linearize",
         [X, U, href],
-        [ca.densify(o) for o in outputs],
+        [ca.densify(o) for o in (Xn, S, R, Rjac, C, Cjac)],
         ["X", "U", "h_ref"],
         ["Xn", "S", "R", "Rjac", "C", "Cjac"],
     )

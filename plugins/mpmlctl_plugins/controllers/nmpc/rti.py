@@ -1,13 +1,14 @@
 """Gauss-Newton real-time iteration (RTI) on the condensed multiple-shooting QP.
 
-Per control step: linearise every interval at the current iterate (one compiled call), condense,
-solve one QP with the measured x0 and h_ref (feedback), take the full step, then shift the plan by
-one control period for the next step (preparation). ``reset`` runs a few iterations without shift.
+Per control step: linearise every interval at the current iterate (one compiled call, or one for a
+batch of controllers), condense, solve one QP with the measured x0 and h_ref (feedback), take the full
+step, then shift the plan by one control period for the next step (preparation). ``reset`` runs a few iterations without shift.
 """
 
 from __future__ import annotations
 
 import functools
+import time
 from dataclasses import dataclass
 
 import casadi as ca
@@ -16,7 +17,7 @@ import numpy as np
 from mpmlctl.contracts import FloatArray, State
 from mpmlctl.leo.dynamics import leo_rhs
 from mpmlctl_plugins.controllers.nmpc import ocp
-from mpmlctl_plugins.controllers.nmpc.codegen import NativeFunction, native
+from mpmlctl_plugins.controllers.nmpc.codegen import Batched
 from mpmlctl_plugins.controllers.nmpc.config import NmpcConfig
 from mpmlctl_plugins.controllers.nmpc.qp import Condenser, QpSolver
 
@@ -36,27 +37,34 @@ class StepReport:
 
 
 @functools.lru_cache(maxsize=8)
-def machinery(cfg: NmpcConfig) -> tuple[ca.Function, NativeFunction, bool]:
-    """The idealized right-hand side and the compiled linearisation, built once per process and config."""
+def machinery(cfg: NmpcConfig) -> tuple[ca.Function, Batched]:
+    """The idealized right-hand side and the compiled linearisation (for any batch size), once per config."""
     rhs = leo_rhs()
-    linearize, compiled = native(ocp.linearization(rhs, cfg), cfg.compile)
-    return rhs, linearize, compiled
+    return rhs, Batched(ocp.linearization(rhs, cfg), cfg.compile)
 
 
 class Rti:
-    """The iterate (node states X (N+1, 8), controls U (N, 4)) and the machinery to improve it."""
+    """The iterate (node states X (N+1, 8), controls U (N, 4)) and the machinery to improve it.
+
+    One iteration is ``inputs`` (the compiled call's arguments), the compiled call (``batched``, for
+    one or many controllers of the same config), then ``step`` on its outputs (QP solve and update).
+    """
 
     def __init__(self, cfg: NmpcConfig) -> None:
         self.cfg = cfg
         self.n = cfg.intervals
-        self.rhs, self.linearize, self.compiled = machinery(cfg)
+        self.rhs, self.batched = machinery(cfg)
+        self.compiled = self.batched.compiled
         self.condenser = Condenser(cfg)
         self.qp = QpSolver(cfg, self.condenser.n_z, self.condenser.n_rows)
         self.X = np.zeros((self.n + 1, NX))
         self.U = np.zeros((self.n, NU))
         self.u_prev = np.zeros(NU)
+        self._x0 = np.zeros(NX)
         self._href = np.zeros(1)
         self.theta = cfg.control_period / cfg.interval_s if cfg.shift == "interpolate" else 0.0
+        self.seconds = {"condense": 0.0, "qp": 0.0}
+        """Time of the last ``step``'s numpy condensing and QP solve (working rows and DAQP), s."""
 
     def initialize(self, x0: FloatArray) -> None:
         """A cold iterate: every node at x0, every control at the voltage holding x0 still."""
@@ -68,22 +76,34 @@ class Rti:
         self.u_prev[:] = self.U[0]
         self.qp.reset()
 
-    def iterate(self, x0: FloatArray, h_ref: float) -> StepReport:
-        """One Gauss-Newton SQP iteration with the full step; the iterate is unchanged on failure."""
+    def inputs(self, x0: FloatArray, h_ref: float) -> list[FloatArray]:
+        """The compiled call's flat arguments at the current iterate (views, valid until ``step``)."""
+        self._x0[:] = x0
         self._href[0] = h_ref
-        lin = self.linearize(self.X.ravel(), self.U.ravel(), self._href)
+        return [self.X.ravel(), self.U.ravel(), self._href]
+
+    def iterate(self, x0: FloatArray, h_ref: float) -> StepReport:
+        """One Gauss-Newton SQP iteration with the full step (a batch of one)."""
+        return self.step(self.batched([self.inputs(x0, h_ref)])[0])
+
+    def step(self, lin: list[FloatArray]) -> StepReport:
+        """Condense the compiled call's outputs ``lin``, solve the QP, take the full step; unchanged on failure."""
+        start = time.perf_counter()
+        self.seconds["condense"] = self.seconds["qp"] = 0.0
         with np.errstate(invalid="ignore", over="ignore"):  # non-finite data is caught just below
-            qp = self.condenser.condense(x0, self.X, self.U, self.u_prev, lin)
+            qp = self.condenser.condense(self._x0, self.X, self.U, self.u_prev, lin)
         defect = float(np.max(np.abs(lin[0].reshape(self.n, NX) - self.X[1:])))
+        condensed = time.perf_counter()
+        self.seconds["condense"] = condensed - start
         if not (np.isfinite(qp.H).all() and np.isfinite(qp.g).all() and np.isfinite(qp.A).all()):
             self.qp.reset()
             return StepReport(False, 0, 0.0, defect)
         result = self.qp.solve(qp)
+        self.seconds["qp"] = time.perf_counter() - condensed
         if not result.success:
             return StepReport(False, result.iterations, 0.0, defect)
         du = result.z[: self.condenser.n_du]
-        dX = (qp.G @ du) + qp.c
-        X_new = self.X + dX
+        X_new = self.X + (qp.G @ du) + qp.c
         U_new = self.U + du.reshape(self.n, NU)
         if not (np.isfinite(X_new).all() and np.isfinite(U_new).all()):
             self.qp.reset()

@@ -113,14 +113,14 @@ def test_fallback_on_non_finite_linearisation(controller: NmpcController, monkey
     controller.reset(observation(STANDING), params.H_LOW)
     controller.act(observation(STANDING), params.H_LOW)
     expected = _expected_fallback(controller)
-    real = controller.rti.linearize
+    real = controller.rti.batched
 
-    def poisoned(*args: np.ndarray) -> list[np.ndarray]:
-        out = real(*args)
-        out[1][3] = np.inf
+    def poisoned(inputs: list[list[np.ndarray]]) -> list[list[np.ndarray]]:
+        out = real(inputs)
+        out[0][1][3] = np.inf  # one sensitivity entry
         return out
 
-    monkeypatch.setattr(controller.rti, "linearize", poisoned)
+    monkeypatch.setattr(controller.rti, "batched", poisoned)
     u = controller.act(observation(STANDING), params.H_LOW)
     assert np.array_equal(u, expected) and controller.info["fallback"] == 1.0
 

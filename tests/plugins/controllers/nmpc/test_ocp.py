@@ -36,8 +36,10 @@ def test_interval_matches_fine_rk4(integrator: str, steps: int, newton: int, tol
         assert np.max(np.abs(got[:4] - want[:4])) < tolerance
 
 
-def test_radau_sensitivities_match_finite_differences() -> None:
-    cfg = NmpcConfig(newton_iterations=8)
+@pytest.mark.parametrize(("steps", "newton"), [(3, 8), (2, 20)])
+def test_radau_sensitivities_match_finite_differences(steps: int, newton: int) -> None:
+    """Exact for the converged stage equations (the Newton iterations here converge them)."""
+    cfg = NmpcConfig(integrator_steps=steps, newton_iterations=newton)
     interval = ocp.interval_function(leo_rhs(), cfg)
     x, u = _cases()[0]
     z = np.r_[x, u]

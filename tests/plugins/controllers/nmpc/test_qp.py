@@ -17,8 +17,7 @@ def _qp_near_the_knee_bound(controller: NmpcController) -> tuple[QpSolver, objec
     x[1] = -0.03  # knee 1 cm below its upper bound ...
     x[5] = 3.0  # ... and moving towards it
     rti = controller.rti
-    rti._href[0] = params.H_HIGH
-    lin = rti.linearize(rti.X.ravel(), rti.U.ravel(), rti._href)
+    lin = rti.batched([rti.inputs(x, params.H_HIGH)])[0]
     return rti.qp, rti.condenser.condense(x, rti.X, rti.U, rti.u_prev, lin)
 
 
