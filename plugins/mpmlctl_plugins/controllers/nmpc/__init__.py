@@ -94,10 +94,7 @@ class NmpcController:
             elapsed = time.perf_counter() - start
             for i, out in zip(members, results, strict=True):
                 outputs[i], shared[i] = out, elapsed
-        return [
-            ctrl._finish(outputs.get(i), backups[i], shared[i], own[i])
-            for i, ctrl in enumerate(controllers)
-        ]
+        return [ctrl._finish(outputs.get(i), backups[i], shared[i], own[i]) for i, ctrl in enumerate(controllers)]
 
     def _finish(
         self, outputs: list[FloatArray] | None, backup: State | None, shared_s: float, own_s: float
@@ -140,9 +137,7 @@ class NmpcController:
         q = np.asarray(obs.q, dtype=float)
         qdot = np.asarray(obs.qdot, dtype=float)
         if q.shape != (4,) or qdot.shape != (4,):
-            raise ActionError(
-                f"nmpc: the observation needs q and qdot of shape (4,), got {q.shape} and {qdot.shape}"
-            )
+            raise ActionError(f"nmpc: the observation needs q and qdot of shape (4,), got {q.shape} and {qdot.shape}")
         return np.concatenate([q, qdot])
 
     def snapshot(self) -> State:

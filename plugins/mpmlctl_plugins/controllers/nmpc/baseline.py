@@ -47,9 +47,7 @@ QP_OPTIONS: dict[str, dict[str, Any]] = {
 }
 
 
-def plain_sqp(
-    cfg: NmpcConfig, x0: FloatArray, qpsol: str = "qrqp", hessian: str = "exact"
-) -> PlainSqp:
+def plain_sqp(cfg: NmpcConfig, x0: FloatArray, qpsol: str = "qrqp", hessian: str = "exact") -> PlainSqp:
     """Build the reference solver, initialised with every node at ``x0`` and zero controls.
 
     ``qpsol`` is one of ``QP_OPTIONS``; ``hessian`` is sqpmethod's ``hessian_approximation``.

@@ -68,12 +68,8 @@ class NmpcConfig(BaseModel):
         1000.0, gt=0.0, description="Linear penalty on a state-bound slack (exact penalty), per unit of slack, 1."
     )
     slack_l2: float = Field(100.0, gt=0.0, description="Quadratic penalty on a state-bound slack, 1.")
-    regularization: float = Field(
-        1e-6, ge=0.0, description="Levenberg term on the control step du (not on u), 1/V^2."
-    )
-    qp_warm_start: bool = Field(
-        True, description="Start DAQP from the previous step's multipliers (active set), flag."
-    )
+    regularization: float = Field(1e-6, ge=0.0, description="Levenberg term on the control step du (not on u), 1/V^2.")
+    qp_warm_start: bool = Field(True, description="Start DAQP from the previous step's multipliers (active set), flag.")
     row_margin: float = Field(
         0.5,
         ge=0.0,

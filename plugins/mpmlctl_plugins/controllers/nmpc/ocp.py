@@ -141,9 +141,7 @@ def _radau_interval(rhs: ca.Function, cfg: NmpcConfig, sensitivities: bool = Tru
     def newton_matrix(jq: list[Any], jv: list[Any]) -> Any:
         return ca.vertcat(
             *[
-                ca.horzcat(
-                    *[(I4 if i == j else 0) - h * h * A2[i, j] * jq[i] - h * A[i, j] * jv[i] for j in range(s)]
-                )
+                ca.horzcat(*[(I4 if i == j else 0) - h * h * A2[i, j] * jq[i] - h * A[i, j] * jv[i] for j in range(s)])
                 for i in range(s)
             ]
         )

@@ -2,7 +2,8 @@
 
 Per control step: linearise every interval at the current iterate (one compiled call, or one for a
 batch of controllers), condense, solve one QP with the measured x0 and h_ref (feedback), take the full
-step, then shift the plan by one control period for the next step (preparation). ``reset`` runs a few iterations without shift.
+step, then shift the plan by one control period for the next step (preparation). ``reset`` runs a few
+iterations without shift.
 """
 
 from __future__ import annotations
@@ -92,10 +93,10 @@ class Rti:
         self.seconds["condense"] = self.seconds["qp"] = 0.0
         with np.errstate(invalid="ignore", over="ignore"):  # non-finite data is caught just below
             qp = self.condenser.condense(self._x0, self.X, self.U, self.u_prev, lin)
-        defect = float(np.max(np.abs(lin[0].reshape(self.n, NX) - self.X[1:])))
+        defect = float(np.max(np.abs(self.condenser.gaps)))
         condensed = time.perf_counter()
         self.seconds["condense"] = condensed - start
-        if not (np.isfinite(qp.H).all() and np.isfinite(qp.g).all() and np.isfinite(qp.A).all()):
+        if not np.isfinite(qp.H.sum() + qp.g.sum() + qp.A.sum()):  # NaN and inf propagate through sums
             self.qp.reset()
             return StepReport(False, 0, 0.0, defect)
         result = self.qp.solve(qp)
@@ -133,4 +134,3 @@ class Rti:
         self.u_prev[:] = state["u_prev"]
         dual = np.asarray(state["dual"], dtype=float)
         self.qp.dual = dual.copy() if dual.size else None
-

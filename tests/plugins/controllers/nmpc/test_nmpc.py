@@ -192,3 +192,61 @@ def test_wrong_observation_shape_is_a_clear_error(controller: NmpcController) ->
     bad = Observation(q=np.zeros(3), qdot=np.zeros(4), temperature=25.0, time=0.0)
     with pytest.raises(ActionError, match="shape"):
         controller.act(bad, params.H_LOW)
+
+
+TIMING = ("step_ms", "compiled_ms", "condense_ms", "qp_ms")
+
+
+def test_act_batch_equals_acting_alone(make_controller: Callable[..., NmpcController]) -> None:
+    """Five controllers of two configs, in different states, one fresh, one reset midway, one fed a NaN."""
+    configs = [{}, {}, {}, {"row_margin": 0.4}, {"row_margin": 0.4}]
+    alone = [make_controller(**c) for c in configs]
+    batch = [make_controller(**c) for c in configs]
+    starts = [SITTING, STANDING, SITTING + 0.02, STANDING - 0.01, SITTING]
+    setpoints = [params.H_HIGH, params.H_LOW, params.H_HIGH, params.H_LOW, params.H_HIGH]
+    for i in range(1, 5):  # controller 0 is never reset: its first act does it
+        for ctrl in (alone[i], batch[i]):
+            ctrl.reset(observation(starts[i]), setpoints[i])
+    for step in range(6):
+        xs = [x + 0.01 * np.sin(np.arange(8) + step + i) for i, x in enumerate(starts)]
+        if step == 2:
+            xs[1] = xs[1].copy()
+            xs[1][5] = np.nan  # a fallback for controller 1
+        if step == 3:
+            for ctrl in (alone[2], batch[2]):
+                ctrl.reset(observation(xs[2]), setpoints[2])
+        obs = [observation(x) for x in xs]
+        want = [c.act(o, h) for c, o, h in zip(alone, obs, setpoints, strict=True)]
+        got = NmpcController.act_batch(batch, obs, setpoints)
+        for a, b, w, g in zip(alone, batch, want, got, strict=True):
+            assert np.array_equal(w, g)
+            assert {k: v for k, v in a.info.items() if k not in TIMING} == {
+                k: v for k, v in b.info.items() if k not in TIMING
+            }
+            sa, sb = a.snapshot(), b.snapshot()
+            assert all(np.array_equal(sa[k], sb[k]) for k in sa)
+        assert batch[1].info["fallback"] == (1.0 if step == 2 else 0.0)
+
+
+def test_act_batch_checks_every_observation_first(controller: NmpcController) -> None:
+    from mpmlctl.contracts import Observation
+    from mpmlctl.errors import ActionError
+
+    controller.reset(observation(STANDING), params.H_LOW)
+    before = controller.snapshot()
+    bad = Observation(q=np.zeros(3), qdot=np.zeros(4), temperature=25.0, time=0.0)
+    with pytest.raises(ActionError, match="shape"):
+        NmpcController.act_batch([controller, controller], [observation(STANDING), bad], [params.H_LOW] * 2)
+    after = controller.snapshot()
+    assert all(np.array_equal(before[k], after[k]) for k in before)
+    with pytest.raises(ActionError, match="one observation and one h_ref per controller"):
+        NmpcController.act_batch([controller], [observation(STANDING)], [])
+
+
+def test_batch_chunks_are_powers_of_two() -> None:
+    from mpmlctl_plugins.controllers.nmpc.codegen import chunks
+
+    assert chunks(1) == [1]
+    assert chunks(10) == [8, 2]
+    assert chunks(7) == [4, 2, 1]
+    assert chunks(130) == [64, 64, 2]
