@@ -204,13 +204,17 @@ class QpSolver:
             keep |= self.dual[self.n_z :] != 0.0  # rows active at the last solve stay in
         return keep
 
-    def _reduced(self, qp: Qp, rows: npt.NDArray[np.intp]) -> tuple[npt.NDArray[np.intp], FloatArray, FloatArray]:
-        """The QP's variables (every du, the slacks of nodes with a working row), its H and A rows."""
-        if not rows.size:  # the common case: control steps under simple bounds only
-            return self.du_index, np.ascontiguousarray(qp.H[: self.n_du, : self.n_du]), self.no_rows
+    def _reduced(self, qp: Qp, rows: npt.NDArray[np.intp]) -> tuple[slice | npt.NDArray[np.intp], list[FloatArray]]:
+        """The QP's variables (every du, the slacks of nodes with a working row) and H, g, A, bounds."""
+        if not rows.size:  # the common case: control steps under (finite) simple bounds only
+            du = slice(0, self.n_du)
+            return du, [np.ascontiguousarray(qp.H[du, du]), qp.g[du], self.no_rows, qp.ubz[du], qp.lbz[du]]
         soft = rows[rows < self.soft_rows]
         variables = np.r_[self.du_index, self.n_du + np.unique(self.row_node[soft])]
-        return variables, qp.H[np.ix_(variables, variables)], qp.A[np.ix_(rows, variables)]
+        upper = np.clip(np.concatenate((qp.ubz[variables], qp.uba[rows])), -INF, INF)
+        lower = np.clip(np.concatenate((qp.lbz[variables], qp.lba[rows])), -INF, INF)
+        H, A = qp.H[np.ix_(variables, variables)], qp.A[np.ix_(rows, variables)]
+        return variables, [H, qp.g[variables], A, upper, lower]
 
     def solve(self, qp: Qp) -> QpResult:
         n = self.n_z
@@ -219,17 +223,13 @@ class QpSolver:
         z = np.zeros(n)
         for _ in range(self.MAX_ROUNDS):
             rows = np.flatnonzero(keep)
-            variables, H, A = self._reduced(qp, rows)
-            upper = np.concatenate((qp.ubz[variables], qp.uba[rows]))
-            lower = np.concatenate((qp.lbz[variables], qp.lba[rows]))
-            np.clip(upper, -INF, INF, out=upper)
-            np.clip(lower, -INF, INF, out=lower)
+            variables, (H, g, A, upper, lower) = self._reduced(qp, rows)
             sense = np.zeros(upper.size, dtype=np.int32)
             dual = None
             if self.cfg.qp_warm_start and self.dual is not None:
                 dual = np.concatenate((self.dual[variables], self.dual[n + rows]))
             solution, _, exitflag, info = daqp.solve(
-                H, qp.g[variables], A, upper, lower, sense, iter_limit=self.cfg.qp_max_iter, dual_start=dual
+                H, g, A, upper, lower, sense, iter_limit=self.cfg.qp_max_iter, dual_start=dual
             )
             iterations += int(info["iterations"])
             z[variables] = solution
@@ -241,8 +241,8 @@ class QpSolver:
             if not violated.any():
                 lam = np.asarray(info["lam"], dtype=float)
                 full = np.zeros(n + self.n_rows)
-                full[variables] = lam[: variables.size]
-                full[n + rows] = lam[variables.size :]
+                full[variables] = lam[: lam.size - rows.size]
+                full[n + rows] = lam[lam.size - rows.size :]
                 self.dual = full
                 self.rows_used = int(rows.size)
                 return QpResult(z, True, iterations)

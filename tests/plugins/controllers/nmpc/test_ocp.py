@@ -23,7 +23,7 @@ def _cases() -> list[tuple[np.ndarray, np.ndarray]]:
 
 @pytest.mark.parametrize(
     ("integrator", "steps", "newton", "tolerance"),
-    [("radau", 3, 4, 3e-3), ("radau", 2, 5, 1e-2), ("rk4", 10, 1, 5e-3)],
+    [("radau", 3, 4, 3e-3), ("radau", 2, 5, 1e-2), ("radau", 2, 3, 3e-2), ("rk4", 10, 1, 5e-3)],
 )
 def test_interval_matches_fine_rk4(integrator: str, steps: int, newton: int, tolerance: float) -> None:
     cfg = NmpcConfig.model_validate({"integrator": integrator, "integrator_steps": steps, "newton_iterations": newton})
@@ -70,3 +70,25 @@ def test_residuals_follow_the_task_cost() -> None:
     x = np.r_[params.STANDING, 0.1, -0.2, 0.3, 0.05]
     r = np.asarray(res(x, params.H_LOW)[0]).ravel()
     assert COST_SCALE * float(r @ r) == pytest.approx(cost(x[:4], x[4:], params.H_LOW), rel=1e-9)
+
+
+def test_default_integrator_on_the_intervals_the_controller_plans() -> None:
+    """Closed loop from the sitting start: every planned interval within 2e-4 rad of fine RK4."""
+    from mpmlctl_plugins.controllers.nmpc import NmpcController
+    from mpmlctl_plugins.plants.ideal import IdealPlant, IdealPlantConfig
+
+    cfg = NmpcConfig()
+    rhs = leo_rhs()
+    controller, plant = NmpcController(cfg), IdealPlant(IdealPlantConfig())
+    interval = ocp.interval_function(rhs, cfg)
+    reference = rk4_control_step(rhs, cfg.interval_s, 400)
+    obs = plant.reset(params.SITTING)
+    controller.reset(obs, params.H_HIGH)
+    worst = 0.0
+    for step in range(90):
+        obs = plant.step(controller.act(obs, params.H_HIGH))
+        if step % 10 == 0:
+            for x, u in zip(controller.rti.X[:-1], controller.rti.U, strict=True):
+                got = np.asarray(interval(x, u)[0]).ravel()
+                worst = max(worst, float(np.max(np.abs(got[:4] - np.asarray(reference(x, u)).ravel()[:4]))))
+    assert worst < 2e-4
