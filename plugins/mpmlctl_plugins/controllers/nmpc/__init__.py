@@ -74,6 +74,8 @@ class NmpcController:
                 f"{len(controllers)} controllers, {len(obs)} observations and {len(h_ref)} setpoints"
             )
         states = [cls._state(o) for o in obs]  # every shape is checked before any controller changes
+        if len({id(c) for c in controllers}) != len(controllers):
+            raise ActionError("nmpc: act_batch got the same controller twice; each run needs its own controller")
         own = [0.0] * len(controllers)
         groups: dict[int, list[int]] = {}
         backups: list[State | None] = []

@@ -241,6 +241,8 @@ def test_act_batch_checks_every_observation_first(controller: NmpcController) ->
     assert all(np.array_equal(before[k], after[k]) for k in before)
     with pytest.raises(ActionError, match="one observation and one h_ref per controller"):
         NmpcController.act_batch([controller], [observation(STANDING)], [])
+    with pytest.raises(ActionError, match="same controller twice"):
+        NmpcController.act_batch([controller, controller], [observation(STANDING)] * 2, [params.H_LOW] * 2)
 
 
 def test_batch_chunks_are_powers_of_two() -> None:
