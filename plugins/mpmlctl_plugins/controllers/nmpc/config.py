@@ -38,10 +38,10 @@ class NmpcConfig(BaseModel):
         "(explicit; needs steps <= ~10 ms on this stiff model), name.",
     )
     integrator_steps: int = Field(
-        3, ge=1, le=50, description="Integrator steps per shooting interval (rk4 needs >= 10 at 0.1 s), 1."
+        2, ge=1, le=50, description="Integrator steps per shooting interval (rk4 needs >= 10 at 0.1 s), 1."
     )
     newton_iterations: int = Field(
-        4, ge=1, le=20, description="Simplified Newton iterations per Radau step (ignored by rk4), 1."
+        3, ge=1, le=20, description="Simplified Newton iterations per Radau step (ignored by rk4), 1."
     )
     init_iterations: int = Field(10, ge=0, le=200, description="RTI iterations at episode start (reset), 1.")
     control_period: float = Field(
@@ -68,12 +68,8 @@ class NmpcConfig(BaseModel):
         1000.0, gt=0.0, description="Linear penalty on a state-bound slack (exact penalty), per unit of slack, 1."
     )
     slack_l2: float = Field(100.0, gt=0.0, description="Quadratic penalty on a state-bound slack, 1.")
-    regularization: float = Field(
-        1e-6, ge=0.0, description="Levenberg term on the control step du (not on u), 1/V^2."
-    )
-    qp_warm_start: bool = Field(
-        True, description="Start DAQP from the previous step's multipliers (active set), flag."
-    )
+    regularization: float = Field(1e-6, ge=0.0, description="Levenberg term on the control step du (not on u), 1/V^2.")
+    qp_warm_start: bool = Field(True, description="Start DAQP from the previous step's multipliers (active set), flag.")
     row_margin: float = Field(
         0.5,
         ge=0.0,
