@@ -43,8 +43,11 @@ def test_a_bad_learner_action_is_refused_naming_the_plugin(loop: Loop, returned:
         loop.episode(0, rng=None, learn=False)
 
 
-def test_a_bad_controller_action_is_refused_naming_the_plugin(loop: Loop) -> None:
-    loop.controller.act = lambda *args: np.zeros(5)  # type: ignore[method-assign, union-attr]
+def test_a_bad_controller_action_is_refused_naming_the_plugin(loop: Loop, monkeypatch: pytest.MonkeyPatch) -> None:
+    def five_volts(cls: type, controllers: list[object], *columns: object) -> list[np.ndarray]:
+        return [np.zeros(5) for _ in controllers]
+
+    monkeypatch.setattr(type(loop.controller), "act_batch", classmethod(five_volts))  # what the loop calls
     with pytest.raises(ActionError, match=r"controller plugin 'nmpc' .*act\(\) returned shape \(5,\)"):
         loop.episode(0, rng=None, learn=False)
 

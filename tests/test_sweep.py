@@ -194,7 +194,9 @@ def sweep_process(base: Path, out: Path, *args: str) -> list[str]:
 
 def test_interrupted_sweep_resumes_and_killed_cell_is_retried(local_sweep: Path, tmp_path: Path, base: Path) -> None:
     out = tmp_path / "killed"
-    cmd = sweep_process(base, out, *GRID, "--jobs", "2", "--retries", "1")
+    # One cell per process, so that the killed process's cell is still retrying when the driver is killed
+    # (the cells of a lock-step batch finish together, and a finished cell's status drops its error).
+    cmd = sweep_process(base, out, *GRID, "--jobs", "2", "--retries", "1", "--batch", "1")
     driver = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
     killed = False
     deadline = time.monotonic() + 120
