@@ -241,8 +241,9 @@ def load_checkpoint(folder: Path) -> Checkpoint:
     )
 
 
-def default_run_path(root: Path, profile: str, seed: int) -> Path:
-    stamp = datetime.now(UTC).strftime("%Y%m%d-%H%M%S")
+def default_run_path(root: Path, profile: str, seed: int, when: datetime | None = None) -> Path:
+    """``root/<profile>/<date>-s<seed>``; the runs of one batch share ``when``."""
+    stamp = (when or datetime.now(UTC)).strftime("%Y%m%d-%H%M%S")
     return root / profile / f"{stamp}-s{seed}"
 
 

@@ -11,6 +11,7 @@ import json
 import shutil
 from collections.abc import Callable
 from dataclasses import dataclass
+from datetime import UTC, datetime
 from pathlib import Path
 
 import typer
@@ -211,6 +212,7 @@ def train_command(
 def _start(targets: list[Target], loops: list[Loop], out: Path) -> list[Trainer]:
     """Create (or open) every run folder and its trainer; restore the resumed ones."""
     trainers = []
+    now = datetime.now(UTC)
     for target, loop in zip(targets, loops, strict=True):
         if target.run is None:
             info = {
@@ -222,7 +224,7 @@ def _start(targets: list[Target], loops: list[Loop], out: Path) -> list[Trainer]
                 "plugins": plugin_versions(target.profile),
                 "status": "running",
             }
-            path = target.path or default_run_path(out, target.profile.name, target.seed)
+            path = target.path or default_run_path(out, target.profile.name, target.seed, now)
             target.run = RunFolder.create(path, target.profile.to_toml(), info)
             target.created = True
         trainer = Trainer(target.profile, loop, target.run, target.seed, target.total)
@@ -278,7 +280,7 @@ def _report(trainers: list[Trainer], targets: list[Target], results: list[Checkp
             errors.append(_stopped(target, result) or result)
         else:
             trainer.run.update_info(status="done")
-            _print_summary(trainer)
+    _print_summary([t for t, r in zip(trainers, results, strict=True) if not isinstance(r, Exception)])
     if len(trainers) == 1 and errors:
         if errors[0] is results[0]:
             raise errors[0]
@@ -323,20 +325,29 @@ def _display(bar: Progress, trainer: Trainer, progress_file: Path | None) -> Cal
     return show
 
 
-def _print_summary(trainer: Trainer) -> None:
-    table = Table(title=f"{trainer.profile.name} s{trainer.seed}: last test episodes after {trainer.steps} steps")
-    for column in ("pose", "squats", "L", "E", "falls", "violations", "rmse"):
+def _print_summary(finished: list[Trainer]) -> None:
+    """One table of the last test pair of every finished run (a seed column for a batch)."""
+    if not finished:
+        return
+    batch = len(finished) > 1
+    first = finished[0]
+    title = f"{first.profile.name}{'' if batch else f' s{first.seed}'}: last test episodes after {first.steps} steps"
+    table = Table(title=title)
+    for column in (("seed",) if batch else ()) + ("pose", "squats", "L", "E", "falls", "violations", "rmse"):
         table.add_column(column)
-    for row in trainer.metrics[-2:]:
-        upper = row["pose"] == "sitting"
-        table.add_row(
-            str(row["pose"]),
-            f"{float(row['squats']):.1f}",
-            f"{float(row['L_u' if upper else 'L_l']):.4g}",
-            f"{float(row['E_u' if upper else 'E_l']):.4g}",
-            str(row["falls"]),
-            str(row["violations"]),
-            f"{float(row['rmse']):.3g}",
-        )
+    for trainer in finished:
+        for row in trainer.metrics[-2:]:
+            upper = row["pose"] == "sitting"
+            table.add_row(
+                *((str(trainer.seed),) if batch else ()),
+                str(row["pose"]),
+                f"{float(row['squats']):.1f}",
+                f"{float(row['L_u' if upper else 'L_l']):.4g}",
+                f"{float(row['E_u' if upper else 'E_l']):.4g}",
+                str(row["falls"]),
+                str(row["violations"]),
+                f"{float(row['rmse']):.3g}",
+            )
     console.print(table)
-    console.print(f"run folder: {trainer.run.path}")
+    for trainer in finished:
+        console.print(f"run folder: {trainer.run.path}")
