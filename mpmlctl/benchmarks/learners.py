@@ -1,18 +1,25 @@
-"""Learner micro-benchmark: one act() + update() pair, the learner's share of a training step."""
+"""Learner micro-benchmark: one act() + update() pair, the learner's share of a training step.
+
+``learner.update_us`` is the mean over a block of 500 pairs (median over blocks); ``learner.step_us``
+times every pair alone and reports the median pair, which a busy machine disturbs less.
+"""
 
 from __future__ import annotations
 
+import itertools
+import time
 from typing import Any
 
 import numpy as np
 
 from mpmlctl.bench import BenchContext, Figure, benchmark
-from mpmlctl.contracts import Observation, Transition
+from mpmlctl.contracts import FloatArray, Observation, Transition
 from mpmlctl.leo import params
 from mpmlctl.registry import load_plugin
 
 PAIRS_PER_CALL = 500
 PREFILLED_TILES = 100_000
+TIMED_STEPS = 20_000
 
 
 def _trajectory(rng: np.random.Generator, steps: int, start: int) -> list[Observation]:
@@ -55,8 +62,28 @@ def bench_mpml(ctx: BenchContext) -> list[Figure]:
 
     seconds = ctx.repeat(pairs, repeats=repeats)
     per_pair_us = tuple(1e6 * s / PAIRS_PER_CALL for s in seconds)
+    step_us = _timed_steps(learner, rng, _trajectory(rng, ctx.repeats(TIMED_STEPS) + 1, state["k"]), state["action"])
     touched = float(learner.core.touched)
     return [
         Figure("learner.update_us", float(np.median(per_pair_us)), "us", per_pair_us),
+        Figure("learner.step_us", float(np.median(step_us)), "us", count=len(step_us)),
         Figure("learner.touched_tiles", touched, "tiles"),
     ]
+
+
+def _timed_steps(learner: Any, rng: np.random.Generator, path: list[Observation], action: FloatArray) -> list[float]:
+    """Microseconds of each act() at s' plus update() of (s, a, s', a') as the loop calls them (not the Transition)."""
+    zero = np.zeros(4)
+    clock = time.perf_counter
+    samples = []
+    for obs, nxt in itertools.pairwise(path):
+        mismatch = float(np.linalg.norm(action - 1.0)) * 1e-3
+        start = clock()
+        next_action = learner.act(nxt, params.H_LOW, zero, rng)
+        acted = clock()
+        transition = Transition(obs, params.H_LOW, action, zero, nxt, params.H_LOW, next_action, 0.1, mismatch, False)
+        built = clock()
+        learner.update(transition)
+        samples.append(1e6 * (clock() - built + acted - start))
+        action = next_action
+    return samples
