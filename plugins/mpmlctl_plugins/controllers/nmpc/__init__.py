@@ -15,7 +15,7 @@ from pydantic import BaseModel
 from mpmlctl.contracts import FloatArray, Observation, State
 from mpmlctl.errors import ActionError, ConfigError
 from mpmlctl_plugins.controllers.nmpc.config import NmpcConfig, Weights
-from mpmlctl_plugins.controllers.nmpc.rti import Rti
+from mpmlctl_plugins.controllers.nmpc.rti import Rti, StepReport, iterate, views
 
 __all__ = ["NmpcConfig", "NmpcController", "Weights"]
 
@@ -62,11 +62,12 @@ class NmpcController:
     def act_batch(
         cls, controllers: Sequence[NmpcController], obs: Sequence[Observation], h_ref: Sequence[float]
     ) -> list[FloatArray]:
-        """``act`` of every controller, with one compiled call per config for all of them.
+        """``act`` of every controller; the controllers of one config share the numpy and compiled work.
 
-        Each controller gets exactly what its own ``act`` would give (the mapped call runs the same
-        C per controller; the QPs are solved one by one). Its ``step_ms`` (and the ``max_step_ms``
-        time-out) counts the whole shared compiled call of its config plus its own QP and bookkeeping.
+        Each controller gets exactly what its own ``act`` would give: ``act`` is this with one
+        controller, and every shared operation works controller by controller (``qp`` module). Its
+        ``step_ms`` (and the ``max_step_ms`` time-out) counts the whole shared work of its config
+        (compiled call, condensing, expansion, bookkeeping) plus its own reset and QP.
         """
         if not len(controllers) == len(obs) == len(h_ref):
             raise ActionError(
@@ -76,63 +77,85 @@ class NmpcController:
         states = [cls._state(o) for o in obs]  # every shape is checked before any controller changes
         if len({id(c) for c in controllers}) != len(controllers):
             raise ActionError("nmpc: act_batch got the same controller twice; each run needs its own controller")
-        own = [0.0] * len(controllers)
+        own = np.zeros(len(controllers))
         groups: dict[int, list[int]] = {}
-        backups: list[State | None] = []
-        for i, (ctrl, x0, h) in enumerate(zip(controllers, states, h_ref, strict=True)):
-            start = time.perf_counter()
+        for i, ctrl in enumerate(controllers):
             if not ctrl._started:
-                ctrl.reset(obs[i], h)
-            backups.append(ctrl.rti.snapshot() if ctrl.config.max_step_ms is not None else None)
-            if np.all(np.isfinite(x0)) and np.isfinite(h):
-                groups.setdefault(id(ctrl.rti.batched), []).append(i)
-            own[i] = time.perf_counter() - start
-        outputs: dict[int, list[FloatArray]] = {}
-        shared = [0.0] * len(controllers)
+                start = time.perf_counter()
+                ctrl.reset(obs[i], h_ref[i])
+                own[i] = time.perf_counter() - start
+            groups.setdefault(id(ctrl.rti.batched), []).append(i)
+        actions: list[FloatArray] = [np.zeros(4)] * len(controllers)
         for members in groups.values():
-            start = time.perf_counter()
-            batched = controllers[members[0]].rti.batched
-            results = batched([controllers[i].rti.inputs(states[i], h_ref[i]) for i in members])
-            elapsed = time.perf_counter() - start
-            for i, out in zip(members, results, strict=True):
-                outputs[i], shared[i] = out, elapsed
-        return [ctrl._finish(outputs.get(i), backups[i], shared[i], own[i]) for i, ctrl in enumerate(controllers)]
+            group = [controllers[i] for i in members]
+            x0 = np.array([states[i] for i in members])
+            h = np.array([h_ref[i] for i in members], dtype=float)
+            for i, u in zip(members, cls._act_group(group, x0, h, own[members]), strict=True):
+                actions[i] = u
+        return actions
 
-    def _finish(
-        self, outputs: list[FloatArray] | None, backup: State | None, shared_s: float, own_s: float
-    ) -> FloatArray:
-        """The rest of one ``act`` after the compiled call (``outputs`` None: nothing was evaluated)."""
+    @staticmethod
+    def _act_group(
+        controllers: list[NmpcController], x0: FloatArray, h_ref: FloatArray, own_s: FloatArray
+    ) -> list[FloatArray]:
+        """One act of controllers of one config, with states x0 (B, 8) and setpoints h_ref (B,)."""
         start = time.perf_counter()
-        report = self.rti.step(outputs) if outputs is not None else None
-        limit = self.config.max_step_ms
-        elapsed_ms = 1e3 * (shared_s + own_s + time.perf_counter() - start)
-        timed_out = limit is not None and elapsed_ms > limit
-        if timed_out and backup is not None:
-            self.rti.restore(backup)
-        fallback = report is None or not report.success or timed_out
-        u = self._safe(self.rti.U[0])
-        self.rti.u_prev[:] = u
-        self.rti.shift()
-        self._fallbacks += int(fallback)
-        self._info = {
-            "fallback": float(fallback),
-            "fallback_total": float(self._fallbacks),
-            "timeout": float(timed_out),
-            "qp_iter": float(report.qp_iter if report else 0),
-            "step_norm": float(report.step_norm if report else 0.0),
-            "defect": float(report.defect if report else 0.0),
-            "step_ms": 1e3 * (shared_s + own_s + time.perf_counter() - start),
-            "compiled_ms": 1e3 * shared_s,
-            "condense_ms": 1e3 * (self.rti.seconds["condense"] if outputs is not None else 0.0),
-            "qp_ms": 1e3 * (self.rti.seconds["qp"] if outputs is not None else 0.0),
-        }
-        return u
-
-    def _safe(self, u: FloatArray) -> FloatArray:
-        """The last line of defence: finite and within +-u_max, else zero volts."""
-        u_max = self.config.u_max
-        out = np.clip(np.asarray(u, dtype=float), -u_max, u_max)
-        return out if np.all(np.isfinite(out)) else np.zeros(4)
+        rtis = [c.rti for c in controllers]
+        cfg = rtis[0].cfg
+        plans = np.array([r.plan for r in rtis])
+        duals = [r.qp.dual for r in rtis]  # solves replace the array, never change it
+        valid = np.isfinite(x0).all(axis=1) & np.isfinite(h_ref)  # others are left out and fall back
+        evaluated = np.flatnonzero(valid)
+        everyone = evaluated.size == len(rtis)
+        reports: list[StepReport | None] = [None] * len(rtis)
+        qp_s = np.zeros(len(rtis))
+        compiled_s = condense_s = 0.0
+        if evaluated.size:
+            subset = slice(None) if everyone else evaluated
+            it = iterate([rtis[i] for i in evaluated], plans[subset], x0[subset], h_ref[subset])
+            compiled_s, condense_s = it.compiled_s, it.condense_s
+            qp_s[subset] = it.qp_s
+            for j, done in zip(evaluated, it.reports, strict=True):
+                reports[j] = done
+        # Each controller is charged the shared work and its own reset and QP, not the others' QPs.
+        others = qp_s.sum() - qp_s
+        limit = cfg.max_step_ms
+        timed_out = np.zeros(len(rtis), dtype=bool)
+        if limit is not None:
+            timed_out = 1e3 * (time.perf_counter() - start - others + own_s) > limit
+        if evaluated.size:
+            take = ~timed_out[evaluated] & it.ok
+            if everyone and take.all():
+                plans = it.plans
+            else:
+                plans[evaluated[take]] = it.plans[take]
+        if timed_out.any():
+            for j in np.flatnonzero(timed_out):
+                rtis[j].qp.dual = duals[j]  # the plan from before the step is kept, so are its multipliers
+        X, U, u_prev = views(cfg, plans)
+        np.minimum(np.maximum(U[:, 0], -cfg.u_max), cfg.u_max, out=u_prev)  # the output: within +-u_max ...
+        if not np.isfinite(u_prev).all():  # ... and finite (the last line of defence)
+            u_prev[~np.isfinite(u_prev).all(axis=1)] = 0.0
+        Rti.shift(rtis[0].theta, X, U)
+        total_s = time.perf_counter() - start - others + own_s
+        for i, (ctrl, rti) in enumerate(zip(controllers, rtis, strict=True)):
+            rti.plan[:] = plans[i]
+            report = reports[i]
+            fallback = report is None or not report.success or bool(timed_out[i])
+            ctrl._fallbacks += int(fallback)
+            ctrl._info = {
+                "fallback": float(fallback),
+                "fallback_total": float(ctrl._fallbacks),
+                "timeout": float(timed_out[i]),
+                "qp_iter": float(report.qp_iter if report else 0),
+                "step_norm": float(report.step_norm if report else 0.0),
+                "defect": float(report.defect if report else 0.0),
+                "step_ms": 1e3 * float(total_s[i]),
+                "compiled_ms": 1e3 * compiled_s,
+                "condense_ms": 1e3 * condense_s,
+                "qp_ms": 1e3 * float(qp_s[i]),
+            }
+        return [row.copy() for row in u_prev]
 
     @staticmethod
     def _state(obs: Observation) -> FloatArray:

@@ -68,19 +68,20 @@ class Batched:
         self._by_size[b] = built[0]
         return built
 
-    def __call__(self, inputs: Sequence[Sequence[FloatArray]]) -> list[list[FloatArray]]:
-        """``inputs[i]`` are instance i's flat inputs; returns instance i's flat outputs (views).
+    def __call__(self, inputs: Sequence[FloatArray]) -> list[FloatArray]:
+        """``inputs[j]`` stacks input j of every instance along axis 0 (C-contiguous, any trailing shape).
 
-        The views stay valid until the next call.
+        Returns output j of every instance as a (B, size) array (CasADi column-major within a row):
+        views of the compiled buffers when the batch is one chunk, valid until the next call.
         """
-        results: list[list[FloatArray]] = []
+        size = len(inputs[0])
+        parts: list[list[FloatArray]] = []
         start = 0
-        for b in chunks(len(inputs)):
+        for b in chunks(size):
             call = self._by_size.get(b) or self._sized(b)[0]
-            part = inputs[start : start + b]
-            args = [a[0] if b == 1 else np.concatenate(a) for a in zip(*part, strict=True)]
-            out = call(*args)
-            for m in range(b):
-                results.append([o[m * (o.size // b) : (m + 1) * (o.size // b)] for o in out])
+            out = call(*[a[start : start + b].ravel() for a in inputs])
+            parts.append([o.reshape(b, -1) for o in out])
             start += b
-        return results
+        if len(parts) == 1:
+            return parts[0]
+        return [np.concatenate(outputs) for outputs in zip(*parts, strict=True)]

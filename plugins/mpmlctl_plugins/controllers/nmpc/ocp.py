@@ -214,27 +214,49 @@ def interval_function(rhs: ca.Function, cfg: NmpcConfig, sensitivities: bool = T
     return _rk4_interval(rhs, cfg, sensitivities)
 
 
-def linearization(rhs: ca.Function, cfg: NmpcConfig) -> ca.Function:
-    """Everything the RTI needs from CasADi at one iterate, in one (compiled) call.
+def trapezoid_weights(cfg: NmpcConfig) -> np.ndarray:
+    """The objective's weights w_k of nodes 1..N (s): T each, T/2 at the last; node 0 is fixed (a constant)."""
+    weights = np.full(cfg.intervals, cfg.interval_s)
+    weights[-1] /= 2
+    return weights
 
-    ``linearize(X, U, h_ref) -> (Xn, S, R, Rjac, C, Cjac)`` with X the (8 x N+1) node states and U the
-    (4 x N) controls: Xn (8 x N) the integrated interval ends, S (8 x 12N) their sensitivities
-    [A_k B_k], and the residuals R (7 x N), path constraints C (9 x N) and their state Jacobians
-    (7 x 8N, 9 x 8N) at the nodes 1..N (node 0 is the fixed measured state).
+
+def linearization(rhs: ca.Function, cfg: NmpcConfig) -> ca.Function:
+    """Everything the RTI needs from CasADi at one iterate, in one (compiled) call, ready to condense.
+
+    ``linearize(X, U, h_ref) -> (S, R, Rjac, C, Cjac)`` with X the (8 x N+1) node states and U the
+    (4 x N) controls: S (8 x 13N) holds [A_k d_k B_k] per interval (sensitivities of the integrated
+    interval end and the shooting gap d_k = F(X_k, U_k) - X_{k+1}); R (7 x N) and Rjac (7 x 8N) the
+    residuals at nodes 1..N and their state Jacobians, scaled by sqrt(w_k); C (9 x N) and Cjac (9 x 8N)
+    the path constraints there and their Jacobians, divided by ``CONSTRAINT_SCALE`` (node 0 is the
+    fixed measured state).
     """
     n = cfg.intervals
     X = ca.MX.sym("X", NX, n + 1)
     U = ca.MX.sym("U", NU, n)
     href = ca.MX.sym("h_ref")
-    Xn, S = interval_function(rhs, cfg).map(n)(X[:, :n], U)
+    Xn, sens = interval_function(rhs, cfg).map(n)(X[:, :n], U)
+    gaps = Xn - X[:, 1:]
+    m = NX + NU
+    blocks = [(sens[:, m * k : m * k + NX], gaps[:, k], sens[:, m * k + NX : m * (k + 1)]) for k in range(n)]
+    S = ca.horzcat(*[ca.horzcat(*block) for block in blocks])
+    sqrt_w = np.sqrt(trapezoid_weights(cfg))
     R, Rjac = residuals(cfg).map(n)(X[:, 1:], ca.repmat(href, 1, n))
     C, Cjac = path_constraints().map(n)(X[:, 1:])
+    inv_scale = 1.0 / CONSTRAINT_SCALE[:, None]
+    outputs = (
+        S,
+        R * ca.DM(np.tile(sqrt_w, (NR, 1))),
+        Rjac * ca.DM(np.tile(np.repeat(sqrt_w, NX), (NR, 1))),
+        C * ca.DM(np.tile(inv_scale, (1, n))),
+        Cjac * ca.DM(np.tile(inv_scale, (1, NX * n))),
+    )
     return ca.Function(
         "nmpc_linearize",
         [X, U, href],
-        [ca.densify(o) for o in (Xn, S, R, Rjac, C, Cjac)],
+        [ca.densify(o) for o in outputs],
         ["X", "U", "h_ref"],
-        ["Xn", "S", "R", "Rjac", "C", "Cjac"],
+        ["S", "R", "Rjac", "C", "Cjac"],
     )
 
 

@@ -1,4 +1,4 @@
-"""Condensing of the multiple-shooting QP and its dense solve.
+"""Condensing of the multiple-shooting QP, for a batch of controllers at once, and its dense solve.
 
 The linearised dynamics dx_{k+1} = A_k dx_k + B_k du_k + d_k with dx_0 = x0 - X_0 give every node as
 dx_k = G_k du + c_k (G_k block lower-triangular). Substituting into the Gauss-Newton objective and the
@@ -9,6 +9,10 @@ node (1 slack unit = 1 rad, 1 rad/s or 0.01 m of violation, see ``ocp.CONSTRAINT
 
 Each softened constraint c_j(x_k) in [lo_j, hi_j] becomes two rows, c/sigma + s_k >= lo/sigma and
 c/sigma - s_k <= hi/sigma, so the QP is feasible for any measured state.
+
+Every array of a ``Batch`` has a leading axis over the controllers, and every numpy operation on it
+works slice by slice (elementwise, or ``matmul`` on stacks, which calls BLAS once per matrix), so a
+controller's QP is bit-identical whatever batch it is condensed in (tested for batches of 1 to 10).
 """
 
 from __future__ import annotations
@@ -24,31 +28,103 @@ from mpmlctl_plugins.controllers.nmpc import ocp
 from mpmlctl_plugins.controllers.nmpc.config import NmpcConfig
 
 NX, NU, NR, NC = ocp.NX, ocp.NU, ocp.NR, ocp.NC
+BoolArray = npt.NDArray[np.bool_]
+INF = 1e30
+"""DAQP's stand-in for an absent bound."""
+TOLERANCE = 1e-7
+"""A dropped row counts as violated beyond this (scaled units)."""
 
 
 @dataclass
 class Qp:
-    """One condensed QP and what is needed to expand its solution to the node states."""
+    """One controller's condensed QP, in the control steps du; the slacks and rows are implicit.
 
+    ``H``, ``g``, ``lbz``, ``ubz`` (all C-contiguous, as DAQP needs) are the QP in du alone, which is
+    the whole QP when no softened row is active. ``dense`` builds the full QP in z = (du, s).
+    """
+
+    condenser: Condenser
     H: FloatArray
+    """(4N, 4N), including the Levenberg term."""
     g: FloatArray
-    A: FloatArray
-    lba: FloatArray
-    uba: FloatArray
     lbz: FloatArray
     ubz: FloatArray
-    G: FloatArray
-    """(N+1, 8, 4N): node-state sensitivity to du."""
-    c: FloatArray
-    """(N+1, 8): node-state step at du = 0."""
+    J: FloatArray
+    """(N, 9, 1 + 4N): scaled constraint values at du = 0 (column 0) and their derivatives in du."""
+    near: BoolArray
+    """(2N*9,) the softened rows within ``row_margin`` of their bound at du = 0 (rows ordered node, side, j)."""
+    any_near: bool
+    udot_current: FloatArray | None
+    """The control-rate rows' value at du = 0 (only with ``udot_max``)."""
+
+    def dense(self) -> tuple[FloatArray, ...]:
+        """The full QP in z: H, g, A, lba, uba, lbz, ubz."""
+        c = self.condenser
+        n, nd, n_z, soft = c.n, c.n_du, c.n_z, c.soft_rows
+        H = np.zeros((n_z, n_z))
+        H[:nd, :nd] = self.H
+        H[nd:, nd:] = c.cfg.slack_l2 * np.eye(n)
+        g = np.full(n_z, c.cfg.slack_l1)
+        g[:nd] = self.g
+        A = np.zeros((c.n_rows, n_z))
+        A[:soft] = c.slack_columns
+        rows = A[:soft].reshape(n, 2, NC, n_z)
+        rows[:, 0, :, :nd] = rows[:, 1, :, :nd] = self.J[:, :, 1:]
+        lba, uba = np.full(c.n_rows, -np.inf), np.full(c.n_rows, np.inf)
+        lba[:soft].reshape(n, 2, NC)[:, 0] = c.lower - self.J[:, :, 0]
+        uba[:soft].reshape(n, 2, NC)[:, 1] = c.upper - self.J[:, :, 0]
+        if self.udot_current is not None:
+            A[soft:, :nd] = c.diff
+            lba[soft:] = -c.udot_limit - self.udot_current
+            uba[soft:] = c.udot_limit - self.udot_current
+        lbz, ubz = np.zeros(n_z), np.full(n_z, np.inf)
+        lbz[:nd], ubz[:nd] = self.lbz, self.ubz
+        return H, g, A, lba, uba, lbz, ubz
+
+
+@dataclass
+class Batch:
+    """The condensed QPs of a batch of controllers (leading axis B) and what expands their solutions."""
+
+    condenser: Condenser
+    H: FloatArray
+    g: FloatArray
+    lbz: FloatArray
+    ubz: FloatArray
+    J: FloatArray
+    near: BoolArray
+    """(B, 2N*9)."""
+    any_near: BoolArray
+    udot_current: FloatArray | None
+    nodes: FloatArray
+    """(B, N+1, 8, 1 + 4N): dx_k = nodes[:, k] @ (1, du), the node-state steps."""
+    finite: BoolArray
+    """(B,): the QP data (H, g, constraint rows and values) is finite."""
+    defect: FloatArray
+    """(B,): max |F(X_k, U_k) - X_{k+1}| of the iterate (shooting gaps), rad or rad/s."""
+
+    def qp(self, i: int) -> Qp:
+        udot = None if self.udot_current is None else self.udot_current[i]
+        return Qp(
+            self.condenser,
+            self.H[i],
+            self.g[i],
+            self.lbz[i],
+            self.ubz[i],
+            self.J[i],
+            self.near[i],
+            bool(self.any_near[i]),
+            udot,
+        )
 
 
 class Condenser:
-    """Builds the dense QP from one ``ocp.linearization`` result (numpy, preallocated buffers).
+    """Builds the dense QPs of a batch from the stacked ``ocp.linearization`` outputs (numpy).
 
-    The node steps are kept in homogeneous form, Gc[k] = [[c_k, G_k], [1, 0]] (9 x (1 + 4N)), so that
-    one product per interval with [A_k d_k] advances both (the B_k blocks are placed beforehand), and
-    one batched product gives the residual and constraint rows with their values at du = 0.
+    The node steps are kept in homogeneous form: node k's rows [dx_k; 1; du_k] as a matrix times
+    (1, du) (13 x (1 + 4N), the last five rows constant), so one product per interval with
+    [A_k d_k B_k] gives node k+1. One product each then gives the residual and the constraint rows
+    with their values at du = 0 in column 0, and one more, [r0 L]^T [r0 L], gives H and g together.
     """
 
     def __init__(self, cfg: NmpcConfig) -> None:
@@ -57,94 +133,99 @@ class Condenser:
         self.n = n
         self.n_du = n * NU
         self.n_z = self.n_du + n
+        self.soft_rows = 2 * n * NC
         self.udot_rows = self.n_du if cfg.udot_max is not None else 0
-        self.n_rows = 2 * n * NC + self.udot_rows
-        T = cfg.interval_s
-        weights = np.full(n, T)
-        weights[-1] = T / 2  # trapezoid over nodes 1..N; node 0 is fixed and adds a constant
-        self.sqrt_w = np.sqrt(weights)[:, None, None]
-        self.inv_scale = (1.0 / ocp.CONSTRAINT_SCALE)[None, :, None]
+        self.n_rows = self.soft_rows + self.udot_rows
         lower, upper = ocp.constraint_bounds(cfg)
         self.lower, self.upper = lower / ocp.CONSTRAINT_SCALE, upper / ocp.CONSTRAINT_SCALE
-        self.Gc = np.zeros((n + 1, NX + 1, 1 + self.n_du))
-        self.Gc[:, NX, 0] = 1.0
-        self._B_blocks = self.Gc[1:, :NX, 1:].reshape(n, NX, n, NU)
-        self._Ad = np.zeros((n, NX, NX + 1))
-        self.gaps = self._Ad[:, :, NX]
-        """Shooting gaps F(X_k, U_k) - X_{k+1} of the last condensed iterate (N, 8)."""
-        self._k = np.arange(n)
-        self.H = np.zeros((self.n_z, self.n_z))
-        self.H[self.n_du :, self.n_du :] = cfg.slack_l2 * np.eye(n)
-        self.reg = cfg.regularization * np.eye(self.n_du)
-        self.g = np.zeros(self.n_z)
-        self.g[self.n_du :] = cfg.slack_l1
-        self.A = np.zeros((self.n_rows, self.n_z))
-        self.lba = np.full(self.n_rows, -np.inf)
-        self.uba = np.full(self.n_rows, np.inf)
-        soft = 2 * n * NC
-        rows = self.A[:soft].reshape(n, 2, NC, self.n_z)
+        self.slack_columns = np.zeros((self.soft_rows, self.n_z))
+        sides = self.slack_columns.reshape(n, 2, NC, self.n_z)
         for k in range(n):
-            rows[k, 0, :, self.n_du + k] = 1.0  # c/sigma + s_k >= lo/sigma
-            rows[k, 1, :, self.n_du + k] = -1.0  # c/sigma - s_k <= hi/sigma
-        self._rows = rows[..., : self.n_du]
-        self._lba = self.lba[:soft].reshape(n, 2, NC)
-        self._uba = self.uba[:soft].reshape(n, 2, NC)
+            sides[k, 0, :, self.n_du + k] = 1.0  # c/sigma + s_k >= lo/sigma
+            sides[k, 1, :, self.n_du + k] = -1.0  # c/sigma - s_k <= hi/sigma
         if self.udot_rows:
-            diff = np.eye(self.n_du) - np.eye(self.n_du, k=-NU)
-            self.diff = diff
-            self.A[soft:, : self.n_du] = diff
-            limit = np.full(self.n_du, cfg.udot_max * T)  # type: ignore[operator]
+            self.diff = np.eye(self.n_du) - np.eye(self.n_du, k=-NU)
+            limit = np.full(self.n_du, cfg.udot_max * cfg.interval_s)  # type: ignore[operator]
             limit[:NU] = cfg.udot_max * cfg.control_period  # type: ignore[operator]
             self.udot_limit = limit
-        self.lbz = np.zeros(self.n_z)
-        self.ubz = np.full(self.n_z, np.inf)
+        margin = cfg.row_margin
+        self.sign = np.array([-1.0, 1.0])[:, None]
+        """Row sides: a lower-side row bounds -value, an upper-side row +value (so both compare with >)."""
+        self.near_bound = np.stack((-(self.lower + margin), self.upper - margin))
+        self.violation_bound = np.stack((-(self.lower - TOLERANCE), self.upper + TOLERANCE))
+        self._buffers: dict[int, _Buffers] = {}
+
+    def _buffers_for(self, b: int) -> _Buffers:
+        buffers = self._buffers.get(b)
+        if buffers is None:
+            buffers = self._buffers[b] = _Buffers(b, self.n)
+        return buffers
 
     def condense(
-        self,
-        x0: FloatArray,
-        X: FloatArray,
-        U: FloatArray,
-        u_prev: FloatArray,
-        lin: list[FloatArray],
-    ) -> Qp:
-        """The QP at the iterate (X (N+1, 8), U (N, 4)) for the measured state ``x0``."""
-        n, nd = self.n, self.n_du
-        S = lin[1].reshape(n, NX + NU, NX).transpose(0, 2, 1)  # (N, 8, 12): [A_k B_k]
-        Rj = lin[3].reshape(n, NX, NR).transpose(0, 2, 1)
-        Cj = lin[5].reshape(n, NX, NC).transpose(0, 2, 1)
-        Ad = self._Ad  # [A_k d_k] with the shooting gap d_k = F(X_k, U_k) - X_{k+1}
-        Ad[:, :, :NX] = S[:, :, :NX]
-        np.subtract(lin[0].reshape(n, NX), X[1:], out=Ad[:, :, NX])
-        self._B_blocks[self._k, :, self._k, :] = S[:, :, NX:]
-        Gc = self.Gc
-        Gc[0, :NX, 0] = x0 - X[0]
-        for k in range(n):
-            used = 1 + NU * k  # c_k and the nonzero columns of G_k
-            np.matmul(Ad[k], Gc[k, :, :used], out=Gc[k + 1, :NX, :used])
-        Gc = Gc[:, :NX]
-        # Objective: residuals r_k + Rj_k (G_k du + c_k), weighted by sqrt(w_k); column 0 is at du = 0.
-        L = (Rj @ Gc[1:]) * self.sqrt_w
-        r0 = lin[2].reshape(n, NR) * self.sqrt_w[:, :, 0] + L[:, :, 0]
-        Lf = L[:, :, 1:].reshape(n * NR, nd)
-        np.matmul(Lf.T, Lf, out=self.H[:nd, :nd])
-        self.H[:nd, :nd] += self.reg
-        np.matmul(Lf.T, r0.ravel(), out=self.g[:nd])
-        # Softened path constraints at nodes 1..N (scaled).
-        J = (Cj @ Gc[1:]) * self.inv_scale
-        value = lin[4].reshape(n, NC) * self.inv_scale[:, :, 0] + J[:, :, 0]
-        self._rows[:, 0] = J[:, :, 1:]
-        self._rows[:, 1] = J[:, :, 1:]
-        np.subtract(self.lower, value, out=self._lba[:, 0])
-        np.subtract(self.upper, value, out=self._uba[:, 1])
+        self, x0: FloatArray, X: FloatArray, U: FloatArray, u_prev: FloatArray, lin: list[FloatArray]
+    ) -> Batch:
+        """The QPs at the iterates X (B, N+1, 8), U (B, N, 4) for the measured states x0 (B, 8).
+
+        ``lin`` are the stacked outputs of ``ocp.linearization`` (B, size). The result holds views of
+        buffers reused by the next call with the same B.
+        """
+        b, n, nd = len(x0), self.n, self.n_du
+        buffers = self._buffers_for(b)
+        blocks = lin[0].reshape(b, n, NX + 1 + NU, NX)
+        np.subtract(x0, X[:, 0], out=buffers.start)
+        for S_k, node, following in zip(blocks.transpose(1, 0, 3, 2), buffers.nodes_in, buffers.nodes_out, strict=True):
+            np.matmul(S_k, node, out=following)  # [A_k d_k B_k] [dx_k; 1; du_k]
+        G = buffers.G
+        # Objective: weighted residuals r_k + Rj_k dx_k; column 0 is their value at du = 0.
+        L = lin[2].reshape(b, n, NX, NR).transpose(0, 1, 3, 2) @ G
+        L[..., 0] += lin[1].reshape(b, n, NR)
+        Lf = L.reshape(b, n * NR, 1 + nd)
+        M = np.matmul(Lf.transpose(0, 2, 1), Lf)  # [[r0'r0, g'], [g, H]]
+        np.copyto(buffers.H, M[:, 1:, 1:])
+        buffers.H_diagonal += self.cfg.regularization
+        # Softened path constraints at nodes 1..N (scaled); column 0 is their value at du = 0.
+        J = lin[4].reshape(b, n, NX, NC).transpose(0, 1, 3, 2) @ G
+        J[..., 0] += lin[3].reshape(b, n, NC)
+        near = (J[:, :, None, :, 0] * self.sign > self.near_bound).reshape(b, self.soft_rows)
+        udot_current = None
         if self.udot_rows:
-            current = self.diff @ U.ravel()
-            current[:NU] -= u_prev
-            self.lba[2 * n * NC :] = -self.udot_limit - current
-            self.uba[2 * n * NC :] = self.udot_limit - current
-        u_max = self.cfg.u_max
-        np.subtract(-u_max, U.ravel(), out=self.lbz[:nd])
-        np.subtract(u_max, U.ravel(), out=self.ubz[:nd])
-        return Qp(self.H, self.g, self.A, self.lba, self.uba, self.lbz, self.ubz, Gc[:, :, 1:], Gc[:, :, 0])
+            udot_current = U.reshape(b, nd) @ self.diff.T
+            udot_current[:, :NU] -= u_prev
+        U_flat = U.reshape(b, nd)
+        return Batch(
+            self,
+            buffers.H,
+            M[:, 1:, 0].copy(),
+            -self.cfg.u_max - U_flat,
+            self.cfg.u_max - U_flat,
+            J,
+            near,
+            near.any(axis=1),
+            udot_current,
+            buffers.nodes_x,
+            np.isfinite(M).all(axis=(1, 2)) & np.isfinite(J).all(axis=(1, 2, 3)),
+            np.abs(blocks[:, :, NX]).max(axis=(1, 2)),
+        )
+
+
+class _Buffers:
+    """A condenser's arrays for one batch size, with the views its loop uses (made once)."""
+
+    def __init__(self, b: int, n: int) -> None:
+        nd = n * NU
+        # Node k's rows [dx_k; 1; du_k] as a matrix times (1, du); the last five rows are constant.
+        homogeneous = np.zeros((b, n + 1, NX + 1 + NU, 1 + nd))
+        homogeneous[:, :, NX, 0] = 1.0
+        for k in range(n):
+            homogeneous[:, k, NX + 1 :, 1 + NU * k : 1 + NU * (k + 1)] = np.eye(NU)
+        self.start = homogeneous[:, 0, :NX, 0]
+        used = [1 + NU * (k + 1) for k in range(n)]  # c_{k+1} and the columns of du_0 .. du_k
+        self.nodes_in = [homogeneous[:, k, :, : used[k]] for k in range(n)]
+        self.nodes_out = [homogeneous[:, k + 1, :NX, : used[k]] for k in range(n)]
+        self.nodes_x = homogeneous[:, :, :NX]
+        self.G = homogeneous[:, 1:, :NX]
+        self.H = np.zeros((b, nd, nd))
+        self.H_diagonal = self.H.reshape(b, nd * nd)[:, :: nd + 1]
 
 
 @dataclass(frozen=True)
@@ -154,24 +235,21 @@ class QpResult:
     iterations: int
 
 
-INF = 1e30
-"""DAQP's stand-in for an absent bound."""
-
-
 class QpSolver:
-    """DAQP (dual active set, dense) on the condensed QP, warm-started from the last multipliers.
+    """DAQP (dual active set, dense) on one controller's condensed QP, warm-started from its last multipliers.
 
     Called through its own numpy interface: CasADi's conic interface costs about 0.6 ms per call just
     to convert the 50 x 180 matrices from numpy (measured, docs/nmpc.md).
 
     Working rows: DAQP's per-call setup grows with the number of rows, and most of the 180 softened
     bound rows are far from active. A row enters the QP only if its constraint is within
-    ``cfg.row_margin`` of its bound at du = 0; the solution is then checked against every row and the
-    violated ones are added before solving again. The result is the solution of the full QP (a dropped
-    row is inactive there, so the reduced problem's KKT point is the full one's). Likewise the slack
-    of a node without a working row is left out: it only appears in its own penalty and s_k >= 0, so
-    it is 0 at the solution. In closed loop almost every QP has no working row, and DAQP then solves
-    40 variables under simple bounds (~10 us instead of ~45 us with 50 variables and 13 rows).
+    ``cfg.row_margin`` of its bound at du = 0 (``Qp.near``) or was active at the last solve; the
+    solution is then checked against every row and the violated ones are added before solving again.
+    The result is the solution of the full QP (a dropped row is inactive there, so the reduced
+    problem's KKT point is the full one's). Likewise the slack of a node without a working row is
+    left out: it only appears in its own penalty and s_k >= 0, so it is 0 at the solution. In closed
+    loop almost every QP has no working row: DAQP then solves the 40 control steps under simple
+    bounds, on ``Qp.H`` and ``Qp.g`` as they are (the full QP is never built).
     """
 
     MAX_ROUNDS = 4
@@ -187,6 +265,9 @@ class QpSolver:
         """The node (and so the slack) of each softened row."""
         self.du_index = np.arange(self.n_du)
         self.no_rows = np.zeros((0, self.n_du))
+        self.no_index = np.zeros(0, dtype=np.intp)
+        self.sense = np.zeros(n_z + n_rows, dtype=np.int32)
+        """Every constraint an inequality (DAQP reads it, does not write it)."""
         self.dual: FloatArray | None = None
         """Multipliers of the last solve: n_z simple bounds, then all n_rows rows (zero when dropped)."""
         self.rows_used = 0
@@ -195,49 +276,73 @@ class QpSolver:
         """Forget the warm start (the next solve starts from an empty active set)."""
         self.dual = None
 
-    def _select(self, qp: Qp) -> npt.NDArray[np.bool_]:
-        margin = self.cfg.row_margin
-        soft = self.soft_rows
+    def _select(self, qp: Qp) -> BoolArray | None:
+        """The working rows, or None when there is none (the common case)."""
+        active = self.dual is not None and bool(self.dual[self.n_z :].any())
+        if not (qp.any_near or active or self.udot_rows):
+            return None
         keep = np.ones(self.n_rows, dtype=bool)
-        keep[:soft] = (qp.lba[:soft] > -margin) | (qp.uba[:soft] < margin)
+        keep[: self.soft_rows] = qp.near
         if self.dual is not None:
             keep |= self.dual[self.n_z :] != 0.0  # rows active at the last solve stay in
         return keep
 
-    def _reduced(self, qp: Qp, rows: npt.NDArray[np.intp]) -> tuple[slice | npt.NDArray[np.intp], list[FloatArray]]:
-        """The QP's variables (every du, the slacks of nodes with a working row) and H, g, A, bounds."""
-        if not rows.size:  # the common case: control steps under (finite) simple bounds only
-            du = slice(0, self.n_du)
-            return du, [np.ascontiguousarray(qp.H[du, du]), qp.g[du], self.no_rows, qp.ubz[du], qp.lbz[du]]
-        soft = rows[rows < self.soft_rows]
-        variables = np.r_[self.du_index, self.n_du + np.unique(self.row_node[soft])]
-        upper = np.clip(np.concatenate((qp.ubz[variables], qp.uba[rows])), -INF, INF)
-        lower = np.clip(np.concatenate((qp.lbz[variables], qp.lba[rows])), -INF, INF)
-        H, A = qp.H[np.ix_(variables, variables)], qp.A[np.ix_(rows, variables)]
-        return variables, [H, qp.g[variables], A, upper, lower]
+    def _reduced(
+        self, dense: tuple[FloatArray, ...], rows: npt.NDArray[np.intp]
+    ) -> tuple[npt.NDArray[np.intp], list[FloatArray]]:
+        """The variables (every du, the slacks of nodes with a working row) and H, g, A, bounds."""
+        H, g, A, lba, uba, lbz, ubz = dense
+        with_row = np.zeros(self.n_z - self.n_du, dtype=bool)
+        with_row[self.row_node[rows[rows < self.soft_rows]]] = True
+        variables = np.concatenate((self.du_index, self.n_du + np.flatnonzero(with_row)))
+        upper = np.clip(np.concatenate((ubz[variables], uba[rows])), -INF, INF)
+        lower = np.clip(np.concatenate((lbz[variables], lba[rows])), -INF, INF)
+        return variables, [H[np.ix_(variables, variables)], g[variables], A[np.ix_(rows, variables)], upper, lower]
+
+    def _violated(self, qp: Qp, z: FloatArray) -> BoolArray:
+        """Every row's violation at z beyond ``TOLERANCE`` (n_rows,)."""
+        n, nd = self.cfg.intervals, self.n_du
+        condenser = qp.condenser
+        value = (qp.J.reshape(n * NC, 1 + nd) @ np.concatenate(((1.0,), z[:nd]))).reshape(n, 1, NC)
+        soft: BoolArray = (value * condenser.sign - z[nd:, None, None] > condenser.violation_bound).reshape(
+            self.soft_rows
+        )
+        if qp.udot_current is None:
+            return soft
+        rate = condenser.diff @ z[:nd] + qp.udot_current
+        return np.concatenate((soft, np.abs(rate) > condenser.udot_limit + TOLERANCE))
 
     def solve(self, qp: Qp) -> QpResult:
         n = self.n_z
         keep = self._select(qp)
+        dense: tuple[FloatArray, ...] | None = None
         iterations = 0
         z = np.zeros(n)
         for _ in range(self.MAX_ROUNDS):
-            rows = np.flatnonzero(keep)
-            variables, (H, g, A, upper, lower) = self._reduced(qp, rows)
-            sense = np.zeros(upper.size, dtype=np.int32)
+            if keep is None:  # control steps under (finite) simple bounds only
+                variables: slice | npt.NDArray[np.intp] = slice(0, self.n_du)
+                rows = self.no_index
+                H, g, A, upper, lower = qp.H, qp.g, self.no_rows, qp.ubz, qp.lbz
+            else:
+                rows = np.flatnonzero(keep)
+                dense = dense or qp.dense()
+                variables, (H, g, A, upper, lower) = self._reduced(dense, rows)
             dual = None
             if self.cfg.qp_warm_start and self.dual is not None:
-                dual = np.concatenate((self.dual[variables], self.dual[n + rows]))
+                dual = self.dual[variables]
+                if keep is not None:
+                    dual = np.concatenate((dual, self.dual[n + rows]))
             solution, _, exitflag, info = daqp.solve(
-                H, g, A, upper, lower, sense, iter_limit=self.cfg.qp_max_iter, dual_start=dual
+                H, g, A, upper, lower, self.sense[: upper.size], iter_limit=self.cfg.qp_max_iter, dual_start=dual
             )
             iterations += int(info["iterations"])
             z[variables] = solution
             if exitflag != 1 or not np.isfinite(z.sum()):
                 self.dual = None
                 return QpResult(z, False, iterations)
-            values = qp.A @ z
-            violated: npt.NDArray[np.bool_] = ((values < qp.lba - 1e-7) | (values > qp.uba + 1e-7)) & ~keep
+            violated = self._violated(qp, z)
+            if keep is not None:
+                violated &= ~keep
             if not violated.any():
                 lam = np.asarray(info["lam"], dtype=float)
                 full = np.zeros(n + self.n_rows)
@@ -246,6 +351,6 @@ class QpSolver:
                 self.dual = full
                 self.rows_used = int(rows.size)
                 return QpResult(z, True, iterations)
-            keep |= violated
+            keep = violated if keep is None else keep | violated
         self.dual = None
         return QpResult(z, False, iterations)

@@ -10,10 +10,12 @@ from __future__ import annotations
 
 import functools
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import casadi as ca
 import numpy as np
+import numpy.typing as npt
 
 from mpmlctl.contracts import FloatArray, State
 from mpmlctl.leo.dynamics import leo_rhs
@@ -38,34 +40,109 @@ class StepReport:
 
 
 @functools.lru_cache(maxsize=8)
-def machinery(cfg: NmpcConfig) -> tuple[ca.Function, Batched]:
-    """The idealized right-hand side and the compiled linearisation (for any batch size), once per config."""
+def machinery(cfg: NmpcConfig) -> tuple[ca.Function, Batched, Condenser]:
+    """The idealized right-hand side, the compiled linearisation (any batch size) and the condenser, once per config."""
     rhs = leo_rhs()
-    return rhs, Batched(ocp.linearization(rhs, cfg), cfg.compile)
+    return rhs, Batched(ocp.linearization(rhs, cfg), cfg.compile), Condenser(cfg)
+
+
+@dataclass
+class Iteration:
+    """One RTI iteration of a batch of iterates of one config: the improved plans, not yet taken."""
+
+    plans: FloatArray
+    """(B, plan size): ``Rti.plan`` layout after the full step (controls clipped to +-u_max)."""
+    ok: npt.NDArray[np.bool_]
+    """(B,): the QP was solved and the new plan is finite (else the plan must stay as it was)."""
+    reports: list[StepReport]
+    compiled_s: float
+    """The compiled call (shared by the batch), s."""
+    condense_s: float
+    """The vectorised numpy work: condensing and expanding the solutions (shared by the batch), s."""
+    qp_s: list[float]
+    """Each QP solve (working rows and DAQP), s."""
+
+
+def views(cfg: NmpcConfig, plans: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Node states X (B, N+1, 8), controls U (B, N, 4) and last controls (B, 4) of stacked plans (views)."""
+    b, n = len(plans), cfg.intervals
+    x_end = (n + 1) * NX
+    u_end = x_end + n * NU
+    return plans[:, :x_end].reshape(b, n + 1, NX), plans[:, x_end:u_end].reshape(b, n, NU), plans[:, u_end:]
+
+
+def iterate(rtis: Sequence[Rti], plans: FloatArray, x0: FloatArray, h_ref: FloatArray) -> Iteration:
+    """One Gauss-Newton iteration with the full step for the stacked ``plans`` of ``rtis`` (one config).
+
+    x0 (B, 8) are the measured states, h_ref (B,) the setpoints. The compiled call, condensing and
+    expansion are done once for the batch, the QPs one by one. Only the QP solvers' multipliers change.
+    """
+    with np.errstate(invalid="ignore", over="ignore"):  # non-finite data is caught where it matters
+        return _iterate(rtis, plans, x0, h_ref)
+
+
+def _iterate(rtis: Sequence[Rti], plans: FloatArray, x0: FloatArray, h_ref: FloatArray) -> Iteration:
+    start = time.perf_counter()
+    cfg = rtis[0].cfg
+    X, U, u_prev = views(cfg, plans)
+    lin = rtis[0].batched([X, U, h_ref])
+    compiled = time.perf_counter()
+    batch = rtis[0].condenser.condense(x0, X, U, u_prev, lin)
+    condensed = time.perf_counter()
+    nd = batch.condenser.n_du
+    steps = np.zeros((len(rtis), 1 + nd))  # (1, du): homogeneous, as ``Batch.nodes`` takes it
+    steps[:, 0] = 1.0
+    solved = [False] * len(rtis)
+    iterations = [0] * len(rtis)
+    qp_s = [0.0] * len(rtis)
+    for i, rti in enumerate(rtis):
+        if not batch.finite[i]:
+            rti.qp.reset()
+            continue
+        begin = time.perf_counter()
+        result = rti.qp.solve(batch.qp(i))
+        qp_s[i] = time.perf_counter() - begin
+        iterations[i] = result.iterations
+        if result.success:
+            steps[i, 1:] = result.z[:nd]
+            solved[i] = True
+    expand = time.perf_counter()
+    new = plans.copy()
+    X_new, U_new, _ = views(cfg, new)
+    X_new += (batch.nodes @ steps[:, None, :, None])[..., 0]
+    U_new += steps[:, 1:].reshape(U_new.shape)
+    finite: list[bool] = np.asarray(np.isfinite(new).all(axis=1)).tolist()
+    np.minimum(np.maximum(U_new, -cfg.u_max, out=U_new), cfg.u_max, out=U_new)
+    step_norm = np.abs(steps[:, 1:]).max(axis=1).tolist()
+    defect = batch.defect.tolist()
+    ok = [s and f for s, f in zip(solved, finite, strict=True)]
+    reports = []
+    for i, rti in enumerate(rtis):
+        if solved[i] and not finite[i]:
+            rti.qp.reset()
+        reports.append(StepReport(ok[i], iterations[i], step_norm[i] if ok[i] else 0.0, defect[i]))
+    condense_s = condensed - compiled + time.perf_counter() - expand
+    return Iteration(new, np.array(ok), reports, compiled - start, condense_s, qp_s)
 
 
 class Rti:
     """The iterate (node states X (N+1, 8), controls U (N, 4)) and the machinery to improve it.
 
-    One iteration is ``inputs`` (the compiled call's arguments), the compiled call (``batched``, for
-    one or many controllers of the same config), then ``step`` on its outputs (QP solve and update).
+    ``plan`` holds X, U and the last applied control ``u_prev`` in one vector (they are views of it),
+    so a batch stacks and stores them in one operation each. One iteration is ``iterate`` (module
+    level, for one or many controllers of the same config); ``Rti.iterate`` is that for this
+    controller alone, taking the step.
     """
 
     def __init__(self, cfg: NmpcConfig) -> None:
         self.cfg = cfg
         self.n = cfg.intervals
-        self.rhs, self.batched = machinery(cfg)
-        self.compiled = self.batched.compiled
-        self.condenser = Condenser(cfg)
+        self.rhs, self.batched, self.condenser = machinery(cfg)
         self.qp = QpSolver(cfg, self.condenser.n_z, self.condenser.n_rows)
-        self.X = np.zeros((self.n + 1, NX))
-        self.U = np.zeros((self.n, NU))
-        self.u_prev = np.zeros(NU)
-        self._x0 = np.zeros(NX)
-        self._href = np.zeros(1)
+        self.plan = np.zeros((self.n + 1) * NX + self.n * NU + NU)
+        X, U, u_prev = views(cfg, self.plan[None])
+        self.X, self.U, self.u_prev = X[0], U[0], u_prev[0]
         self.theta = cfg.control_period / cfg.interval_s if cfg.shift == "interpolate" else 0.0
-        self.seconds = {"condense": 0.0, "qp": 0.0}
-        """Time of the last ``step``'s numpy condensing and QP solve (working rows and DAQP), s."""
 
     def initialize(self, x0: FloatArray) -> None:
         """A cold iterate: every node at x0, every control at the voltage holding x0 still."""
@@ -77,49 +154,23 @@ class Rti:
         self.u_prev[:] = self.U[0]
         self.qp.reset()
 
-    def inputs(self, x0: FloatArray, h_ref: float) -> list[FloatArray]:
-        """The compiled call's flat arguments at the current iterate (views, valid until ``step``)."""
-        self._x0[:] = x0
-        self._href[0] = h_ref
-        return [self.X.ravel(), self.U.ravel(), self._href]
-
     def iterate(self, x0: FloatArray, h_ref: float) -> StepReport:
-        """One Gauss-Newton SQP iteration with the full step (a batch of one)."""
-        return self.step(self.batched([self.inputs(x0, h_ref)])[0])
+        """One iteration for this iterate alone (a batch of one), the step taken unless it failed."""
+        it = iterate([self], self.plan[None], x0[None], np.array([h_ref]))
+        if it.ok[0]:
+            self.plan[:] = it.plans[0]
+        return it.reports[0]
 
-    def step(self, lin: list[FloatArray]) -> StepReport:
-        """Condense the compiled call's outputs ``lin``, solve the QP, take the full step; unchanged on failure."""
-        start = time.perf_counter()
-        self.seconds["condense"] = self.seconds["qp"] = 0.0
-        with np.errstate(invalid="ignore", over="ignore"):  # non-finite data is caught just below
-            qp = self.condenser.condense(self._x0, self.X, self.U, self.u_prev, lin)
-        defect = float(np.max(np.abs(self.condenser.gaps)))
-        condensed = time.perf_counter()
-        self.seconds["condense"] = condensed - start
-        if not np.isfinite(qp.H.sum() + qp.g.sum() + qp.A.sum()):  # NaN and inf propagate through sums
-            self.qp.reset()
-            return StepReport(False, 0, 0.0, defect)
-        result = self.qp.solve(qp)
-        self.seconds["qp"] = time.perf_counter() - condensed
-        if not result.success:
-            return StepReport(False, result.iterations, 0.0, defect)
-        du = result.z[: self.condenser.n_du]
-        X_new = self.X + (qp.G @ du) + qp.c
-        U_new = self.U + du.reshape(self.n, NU)
-        if not (np.isfinite(X_new).all() and np.isfinite(U_new).all()):
-            self.qp.reset()
-            return StepReport(False, result.iterations, 0.0, defect)
-        self.X[:] = X_new
-        np.clip(U_new, -self.cfg.u_max, self.cfg.u_max, out=self.U)
-        return StepReport(True, result.iterations, float(np.max(np.abs(du))), defect)
+    @staticmethod
+    def shift(theta: float, X: FloatArray, U: FloatArray) -> None:
+        """Move stacked plans X (B, N+1, 8), U (B, N, 4) forward by the fraction ``theta`` of an interval.
 
-    def shift(self) -> None:
-        """Move the plan forward by one control period (linear interpolation between nodes)."""
-        t = self.theta
-        if t == 0.0:
+        Linear interpolation between nodes, in place; the last node and control are kept.
+        """
+        if theta == 0.0:
             return
-        self.X[:-1] += t * (self.X[1:] - self.X[:-1])
-        self.U[:-1] += t * (self.U[1:] - self.U[:-1])
+        X[:, :-1] += theta * (X[:, 1:] - X[:, :-1])
+        U[:, :-1] += theta * (U[:, 1:] - U[:, :-1])
 
     def snapshot(self) -> State:
         return {"X": self.X.copy(), "U": self.U.copy(), "u_prev": self.u_prev.copy(), **self._dual_state()}

@@ -115,9 +115,9 @@ def test_fallback_on_non_finite_linearisation(controller: NmpcController, monkey
     expected = _expected_fallback(controller)
     real = controller.rti.batched
 
-    def poisoned(inputs: list[list[np.ndarray]]) -> list[list[np.ndarray]]:
+    def poisoned(inputs: list[np.ndarray]) -> list[np.ndarray]:
         out = real(inputs)
-        out[0][1][3] = np.inf  # one sensitivity entry
+        out[0][0, 3] = np.inf  # one sensitivity entry (output 0 of the only instance)
         return out
 
     monkeypatch.setattr(controller.rti, "batched", poisoned)
@@ -252,3 +252,31 @@ def test_batch_chunks_are_powers_of_two() -> None:
     assert chunks(10) == [8, 2]
     assert chunks(7) == [4, 2, 1]
     assert chunks(130) == [64, 64, 2]
+
+
+@pytest.mark.parametrize("size", [1, 2, 3, 10])
+def test_act_batch_is_bit_identical_for_any_batch_size(
+    make_controller: Callable[..., NmpcController], size: int
+) -> None:
+    """A batch of ``size`` (over chunk sizes 1, 2, 8 of the mapped call) against each controller alone."""
+    starts = [SITTING, STANDING, SITTING + 0.03, STANDING - 0.02, SITTING - 0.02] * 2
+    setpoints = [params.H_HIGH, params.H_LOW, params.H_HIGH, params.H_LOW, params.H_HIGH] * 2
+    alone = [make_controller() for _ in range(size)]
+    batch = [make_controller() for _ in range(size)]
+    for i in range(size):
+        for ctrl in (alone[i], batch[i]):
+            ctrl.reset(observation(starts[i]), setpoints[i])
+    rows_used = 0
+    for step in range(5):
+        obs = [observation(starts[i] + 0.01 * np.sin(np.arange(8) + step + i)) for i in range(size)]
+        want = [c.act(o, setpoints[i]) for i, (c, o) in enumerate(zip(alone, obs, strict=True))]
+        rows_used = max([rows_used] + [c.rti.qp.rows_used for c in alone])
+        got = NmpcController.act_batch(batch, obs, setpoints[:size])
+        for a, b, w, g in zip(alone, batch, want, got, strict=True):
+            assert np.array_equal(w, g)
+            sa, sb = a.snapshot(), b.snapshot()
+            assert all(np.array_equal(sa[k], sb[k]) for k in sa)
+            assert {k: v for k, v in a.info.items() if k not in TIMING} == {
+                k: v for k, v in b.info.items() if k not in TIMING
+            }
+    assert rows_used > 0  # some QPs were solved with working rows, not only under simple bounds
