@@ -77,7 +77,7 @@ class NmpcController:
         states = [cls._state(o) for o in obs]  # every shape is checked before any controller changes
         if len({id(c) for c in controllers}) != len(controllers):
             raise ActionError("nmpc: act_batch got the same controller twice; each run needs its own controller")
-        own = np.zeros(len(controllers))
+        own = [0.0] * len(controllers)
         groups: dict[int, list[int]] = {}
         for i, ctrl in enumerate(controllers):
             if not ctrl._started:
@@ -88,74 +88,70 @@ class NmpcController:
         actions: list[FloatArray] = [np.zeros(4)] * len(controllers)
         for members in groups.values():
             group = [controllers[i] for i in members]
-            x0 = np.array([states[i] for i in members])
-            h = np.array([h_ref[i] for i in members], dtype=float)
-            for i, u in zip(members, cls._act_group(group, x0, h, own[members]), strict=True):
+            measured = np.array([np.append(states[i], h_ref[i]) for i in members])
+            for i, u in zip(members, cls._act_group(group, measured, [own[i] for i in members]), strict=True):
                 actions[i] = u
         return actions
 
     @staticmethod
-    def _act_group(
-        controllers: list[NmpcController], x0: FloatArray, h_ref: FloatArray, own_s: FloatArray
-    ) -> list[FloatArray]:
-        """One act of controllers of one config, with states x0 (B, 8) and setpoints h_ref (B,)."""
+    def _act_group(controllers: list[NmpcController], measured: FloatArray, own_s: list[float]) -> list[FloatArray]:
+        """One act of controllers of one config; ``measured`` (B, 9) holds each state x0 and h_ref."""
         start = time.perf_counter()
         rtis = [c.rti for c in controllers]
         cfg = rtis[0].cfg
         plans = np.array([r.plan for r in rtis])
         duals = [r.qp.dual for r in rtis]  # solves replace the array, never change it
-        valid = np.isfinite(x0).all(axis=1) & np.isfinite(h_ref)  # others are left out and fall back
-        evaluated = np.flatnonzero(valid)
-        everyone = evaluated.size == len(rtis)
+        valid: list[bool] = np.asarray(
+            np.isfinite(measured).all(axis=1)
+        ).tolist()  # the others are left out and fall back
+        evaluated = [i for i, v in enumerate(valid) if v]
+        everyone = len(evaluated) == len(rtis)
         reports: list[StepReport | None] = [None] * len(rtis)
-        qp_s = np.zeros(len(rtis))
+        qp_s = [0.0] * len(rtis)
         compiled_s = condense_s = 0.0
-        if evaluated.size:
+        if evaluated:
             subset = slice(None) if everyone else evaluated
-            it = iterate([rtis[i] for i in evaluated], plans[subset], x0[subset], h_ref[subset])
+            it = iterate([rtis[i] for i in evaluated], plans[subset], measured[subset, :8], measured[subset, 8])
             compiled_s, condense_s = it.compiled_s, it.condense_s
-            qp_s[subset] = it.qp_s
-            for j, done in zip(evaluated, it.reports, strict=True):
-                reports[j] = done
+            for j, done, seconds in zip(evaluated, it.reports, it.qp_s, strict=True):
+                reports[j], qp_s[j] = done, seconds
         # Each controller is charged the shared work and its own reset and QP, not the others' QPs.
-        others = qp_s.sum() - qp_s
-        limit = cfg.max_step_ms
-        timed_out = np.zeros(len(rtis), dtype=bool)
-        if limit is not None:
-            timed_out = 1e3 * (time.perf_counter() - start - others + own_s) > limit
-        if evaluated.size:
-            take = ~timed_out[evaluated] & it.ok
-            if everyone and take.all():
+        offset = [own_s[i] + qp_s[i] - sum(qp_s) for i in range(len(rtis))]
+        timed_out = [False] * len(rtis)
+        if cfg.max_step_ms is not None:
+            elapsed = time.perf_counter() - start
+            timed_out = [1e3 * (elapsed + o) > cfg.max_step_ms for o in offset]
+            for i in (i for i, late in enumerate(timed_out) if late):
+                rtis[i].qp.dual = duals[i]  # the plan from before the step is kept, so are its multipliers
+        if evaluated:
+            take = [ok and not timed_out[i] for i, ok in zip(evaluated, it.ok, strict=True)]
+            if everyone and all(take):
                 plans = it.plans
             else:
-                plans[evaluated[take]] = it.plans[take]
-        if timed_out.any():
-            for j in np.flatnonzero(timed_out):
-                rtis[j].qp.dual = duals[j]  # the plan from before the step is kept, so are its multipliers
+                plans[[i for i, t in zip(evaluated, take, strict=True) if t]] = it.plans[take]
         X, U, u_prev = views(cfg, plans)
         np.minimum(np.maximum(U[:, 0], -cfg.u_max), cfg.u_max, out=u_prev)  # the output: within +-u_max ...
         if not np.isfinite(u_prev).all():  # ... and finite (the last line of defence)
             u_prev[~np.isfinite(u_prev).all(axis=1)] = 0.0
         Rti.shift(rtis[0].theta, X, U)
-        total_s = time.perf_counter() - start - others + own_s
-        for i, (ctrl, rti) in enumerate(zip(controllers, rtis, strict=True)):
+        elapsed = time.perf_counter() - start
+        for i, (ctrl, rti, report) in enumerate(zip(controllers, rtis, reports, strict=True)):
             rti.plan[:] = plans[i]
-            report = reports[i]
-            fallback = report is None or not report.success or bool(timed_out[i])
-            ctrl._fallbacks += int(fallback)
+            fallback = report is None or not report.success or timed_out[i]
+            ctrl._fallbacks += fallback
             ctrl._info = {
                 "fallback": float(fallback),
                 "fallback_total": float(ctrl._fallbacks),
                 "timeout": float(timed_out[i]),
                 "qp_iter": float(report.qp_iter if report else 0),
-                "step_norm": float(report.step_norm if report else 0.0),
-                "defect": float(report.defect if report else 0.0),
-                "step_ms": 1e3 * float(total_s[i]),
+                "step_norm": report.step_norm if report else 0.0,
+                "defect": report.defect if report else 0.0,
+                "step_ms": 1e3 * (elapsed + offset[i]),
                 "compiled_ms": 1e3 * compiled_s,
                 "condense_ms": 1e3 * condense_s,
-                "qp_ms": 1e3 * float(qp_s[i]),
+                "qp_ms": 1e3 * qp_s[i],
             }
-        return [row.copy() for row in u_prev]
+        return list(u_prev.copy())
 
     @staticmethod
     def _state(obs: Observation) -> FloatArray:

@@ -224,12 +224,12 @@ def trapezoid_weights(cfg: NmpcConfig) -> np.ndarray:
 def linearization(rhs: ca.Function, cfg: NmpcConfig) -> ca.Function:
     """Everything the RTI needs from CasADi at one iterate, in one (compiled) call, ready to condense.
 
-    ``linearize(X, U, h_ref) -> (S, R, Rjac, C, Cjac)`` with X the (8 x N+1) node states and U the
-    (4 x N) controls: S (8 x 13N) holds [A_k d_k B_k] per interval (sensitivities of the integrated
-    interval end and the shooting gap d_k = F(X_k, U_k) - X_{k+1}); R (7 x N) and Rjac (7 x 8N) the
-    residuals at nodes 1..N and their state Jacobians, scaled by sqrt(w_k); C (9 x N) and Cjac (9 x 8N)
-    the path constraints there and their Jacobians, divided by ``CONSTRAINT_SCALE`` (node 0 is the
-    fixed measured state).
+    ``linearize(X, U, h_ref) -> (S, R, C)`` with X the (8 x N+1) node states and U the (4 x N) controls:
+    S (8 x 13N) holds [A_k d_k B_k] per interval (sensitivities of the integrated interval end, and
+    the shooting gap d_k = F(X_k, U_k) - X_{k+1}); R (7 x 9N) holds [dr/dx r] at the nodes 1..N
+    (residuals and their state Jacobian) scaled by sqrt(w_k), C (9 x 9N) likewise [dc/dx c] for the
+    path constraints, divided by ``CONSTRAINT_SCALE`` (node 0 is the fixed measured state). The last
+    column of each block multiplies the constant 1 of the condenser's homogeneous node rows.
     """
     n = cfg.intervals
     X = ca.MX.sym("X", NX, n + 1)
@@ -238,25 +238,17 @@ def linearization(rhs: ca.Function, cfg: NmpcConfig) -> ca.Function:
     Xn, sens = interval_function(rhs, cfg).map(n)(X[:, :n], U)
     gaps = Xn - X[:, 1:]
     m = NX + NU
-    blocks = [(sens[:, m * k : m * k + NX], gaps[:, k], sens[:, m * k + NX : m * (k + 1)]) for k in range(n)]
-    S = ca.horzcat(*[ca.horzcat(*block) for block in blocks])
-    sqrt_w = np.sqrt(trapezoid_weights(cfg))
-    R, Rjac = residuals(cfg).map(n)(X[:, 1:], ca.repmat(href, 1, n))
-    C, Cjac = path_constraints().map(n)(X[:, 1:])
-    inv_scale = 1.0 / CONSTRAINT_SCALE[:, None]
-    outputs = (
-        S,
-        R * ca.DM(np.tile(sqrt_w, (NR, 1))),
-        Rjac * ca.DM(np.tile(np.repeat(sqrt_w, NX), (NR, 1))),
-        C * ca.DM(np.tile(inv_scale, (1, n))),
-        Cjac * ca.DM(np.tile(inv_scale, (1, NX * n))),
+    S = ca.horzcat(
+        *[ca.horzcat(sens[:, m * k : m * k + NX], gaps[:, k], sens[:, m * k + NX : m * (k + 1)]) for k in range(n)]
     )
+    r, r_x = residuals(cfg).map(n)(X[:, 1:], ca.repmat(href, 1, n))
+    c, c_x = path_constraints().map(n)(X[:, 1:])
+    sqrt_w = np.sqrt(trapezoid_weights(cfg))
+    inv_scale = 1.0 / CONSTRAINT_SCALE
+    R = ca.horzcat(*[sqrt_w[k] * ca.horzcat(r_x[:, NX * k : NX * (k + 1)], r[:, k]) for k in range(n)])
+    C = ca.horzcat(*[ca.diag(inv_scale) @ ca.horzcat(c_x[:, NX * k : NX * (k + 1)], c[:, k]) for k in range(n)])
     return ca.Function(
-        "nmpc_linearize",
-        [X, U, href],
-        [ca.densify(o) for o in outputs],
-        ["X", "U", "h_ref"],
-        ["S", "R", "Rjac", "C", "Cjac"],
+        "nmpc_linearize", [X, U, href], [ca.densify(o) for o in (S, R, C)], ["X", "U", "h_ref"], ["S", "R", "C"]
     )
 
 

@@ -175,17 +175,15 @@ class Condenser:
         np.subtract(x0, X[:, 0], out=buffers.start)
         for S_k, node, following in zip(blocks.transpose(1, 0, 3, 2), buffers.nodes_in, buffers.nodes_out, strict=True):
             np.matmul(S_k, node, out=following)  # [A_k d_k B_k] [dx_k; 1; du_k]
-        G = buffers.G
-        # Objective: weighted residuals r_k + Rj_k dx_k; column 0 is their value at du = 0.
-        L = lin[2].reshape(b, n, NX, NR).transpose(0, 1, 3, 2) @ G
-        L[..., 0] += lin[1].reshape(b, n, NR)
+        # Objective: weighted residuals [Rj_k r_k] [dx_k; 1]; column 0 is their value at du = 0.
+        L = lin[1].reshape(b, n, NX + 1, NR).transpose(0, 1, 3, 2) @ buffers.affine
         Lf = L.reshape(b, n * NR, 1 + nd)
-        M = np.matmul(Lf.transpose(0, 2, 1), Lf)  # [[r0'r0, g'], [g, H]]
-        np.copyto(buffers.H, M[:, 1:, 1:])
+        Ldu = Lf[:, :, 1:]
+        H = np.matmul(Ldu.transpose(0, 2, 1), Ldu, out=buffers.H)  # L'L: BLAS syrk, as both are one array
         buffers.H_diagonal += self.cfg.regularization
-        # Softened path constraints at nodes 1..N (scaled); column 0 is their value at du = 0.
-        J = lin[4].reshape(b, n, NX, NC).transpose(0, 1, 3, 2) @ G
-        J[..., 0] += lin[3].reshape(b, n, NC)
+        g = np.matmul(Ldu.transpose(0, 2, 1), Lf[:, :, :1])[..., 0]
+        # Softened path constraints at nodes 1..N (scaled), likewise; column 0 is their value at du = 0.
+        J = lin[2].reshape(b, n, NX + 1, NC).transpose(0, 1, 3, 2) @ buffers.affine
         near = (J[:, :, None, :, 0] * self.sign > self.near_bound).reshape(b, self.soft_rows)
         udot_current = None
         if self.udot_rows:
@@ -194,8 +192,8 @@ class Condenser:
         U_flat = U.reshape(b, nd)
         return Batch(
             self,
-            buffers.H,
-            M[:, 1:, 0].copy(),
+            H,
+            g,
             -self.cfg.u_max - U_flat,
             self.cfg.u_max - U_flat,
             J,
@@ -203,7 +201,7 @@ class Condenser:
             near.any(axis=1),
             udot_current,
             buffers.nodes_x,
-            np.isfinite(M).all(axis=(1, 2)) & np.isfinite(J).all(axis=(1, 2, 3)),
+            np.isfinite(L.reshape(b, -1) @ buffers.ones_L + J.reshape(b, -1) @ buffers.ones_J),
             np.abs(blocks[:, :, NX]).max(axis=(1, 2)),
         )
 
@@ -223,9 +221,13 @@ class _Buffers:
         self.nodes_in = [homogeneous[:, k, :, : used[k]] for k in range(n)]
         self.nodes_out = [homogeneous[:, k + 1, :NX, : used[k]] for k in range(n)]
         self.nodes_x = homogeneous[:, :, :NX]
-        self.G = homogeneous[:, 1:, :NX]
+        self.affine = homogeneous[:, 1:, : NX + 1]
+        """[dx_k; 1] of nodes 1..N."""
         self.H = np.zeros((b, nd, nd))
         self.H_diagonal = self.H.reshape(b, nd * nd)[:, :: nd + 1]
+        # Sums with these are finite if and only if every entry is (short of overflow, which counts as not).
+        self.ones_L = np.ones(n * NR * (1 + nd))
+        self.ones_J = np.ones(n * NC * (1 + nd))
 
 
 @dataclass(frozen=True)
@@ -299,17 +301,16 @@ class QpSolver:
         lower = np.clip(np.concatenate((lbz[variables], lba[rows])), -INF, INF)
         return variables, [H[np.ix_(variables, variables)], g[variables], A[np.ix_(rows, variables)], upper, lower]
 
-    def _violated(self, qp: Qp, z: FloatArray) -> BoolArray:
-        """Every row's violation at z beyond ``TOLERANCE`` (n_rows,)."""
+    def _violated(self, qp: Qp, z1: FloatArray) -> BoolArray:
+        """Every row's violation beyond ``TOLERANCE`` (n_rows,) at z, given as z1 = (1, z)."""
         n, nd = self.cfg.intervals, self.n_du
         condenser = qp.condenser
-        value = (qp.J.reshape(n * NC, 1 + nd) @ np.concatenate(((1.0,), z[:nd]))).reshape(n, 1, NC)
-        soft: BoolArray = (value * condenser.sign - z[nd:, None, None] > condenser.violation_bound).reshape(
-            self.soft_rows
-        )
+        value = (qp.J.reshape(n * NC, 1 + nd) @ z1[: 1 + nd]).reshape(n, 1, NC)
+        excess = value * condenser.sign - z1[1 + nd :, None, None]  # the slack relaxes both sides
+        soft: BoolArray = (excess > condenser.violation_bound).reshape(self.soft_rows)
         if qp.udot_current is None:
             return soft
-        rate = condenser.diff @ z[:nd] + qp.udot_current
+        rate = condenser.diff @ z1[1 : 1 + nd] + qp.udot_current
         return np.concatenate((soft, np.abs(rate) > condenser.udot_limit + TOLERANCE))
 
     def solve(self, qp: Qp) -> QpResult:
@@ -317,7 +318,9 @@ class QpSolver:
         keep = self._select(qp)
         dense: tuple[FloatArray, ...] | None = None
         iterations = 0
-        z = np.zeros(n)
+        z1 = np.zeros(1 + n)  # (1, z): the homogeneous form ``Qp.J`` takes
+        z1[0] = 1.0
+        z = z1[1:]
         for _ in range(self.MAX_ROUNDS):
             if keep is None:  # control steps under (finite) simple bounds only
                 variables: slice | npt.NDArray[np.intp] = slice(0, self.n_du)
@@ -337,17 +340,18 @@ class QpSolver:
             )
             iterations += int(info["iterations"])
             z[variables] = solution
-            if exitflag != 1 or not np.isfinite(z.sum()):
+            if exitflag != 1 or not np.isfinite(solution).all():
                 self.dual = None
                 return QpResult(z, False, iterations)
-            violated = self._violated(qp, z)
+            violated = self._violated(qp, z1)
             if keep is not None:
                 violated &= ~keep
             if not violated.any():
-                lam = np.asarray(info["lam"], dtype=float)
+                lam = info["lam"]
                 full = np.zeros(n + self.n_rows)
                 full[variables] = lam[: lam.size - rows.size]
-                full[n + rows] = lam[lam.size - rows.size :]
+                if rows.size:
+                    full[n + rows] = lam[lam.size - rows.size :]
                 self.dual = full
                 self.rows_used = int(rows.size)
                 return QpResult(z, True, iterations)

@@ -12,10 +12,10 @@ import functools
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import casadi as ca
 import numpy as np
-import numpy.typing as npt
 
 from mpmlctl.contracts import FloatArray, State
 from mpmlctl.leo.dynamics import leo_rhs
@@ -27,8 +27,7 @@ from mpmlctl_plugins.controllers.nmpc.qp import Condenser, QpSolver
 NX, NU = ocp.NX, ocp.NU
 
 
-@dataclass(frozen=True)
-class StepReport:
+class StepReport(NamedTuple):
     """What one iteration did."""
 
     success: bool
@@ -52,8 +51,8 @@ class Iteration:
 
     plans: FloatArray
     """(B, plan size): ``Rti.plan`` layout after the full step (controls clipped to +-u_max)."""
-    ok: npt.NDArray[np.bool_]
-    """(B,): the QP was solved and the new plan is finite (else the plan must stay as it was)."""
+    ok: list[bool]
+    """The QP was solved and the new plan is finite (else the plan must stay as it was)."""
     reports: list[StepReport]
     compiled_s: float
     """The compiled call (shared by the batch), s."""
@@ -89,14 +88,15 @@ def _iterate(rtis: Sequence[Rti], plans: FloatArray, x0: FloatArray, h_ref: Floa
     compiled = time.perf_counter()
     batch = rtis[0].condenser.condense(x0, X, U, u_prev, lin)
     condensed = time.perf_counter()
-    nd = batch.condenser.n_du
-    steps = np.zeros((len(rtis), 1 + nd))  # (1, du): homogeneous, as ``Batch.nodes`` takes it
+    b, nd, x_end = len(rtis), batch.condenser.n_du, X[0].size
+    steps = np.zeros((b, 1 + nd))  # (1, du): homogeneous, as ``Batch.nodes`` takes it
     steps[:, 0] = 1.0
-    solved = [False] * len(rtis)
-    iterations = [0] * len(rtis)
-    qp_s = [0.0] * len(rtis)
+    solved = [False] * b
+    iterations = [0] * b
+    qp_s = [0.0] * b
+    finite_data = batch.finite.tolist()
     for i, rti in enumerate(rtis):
-        if not batch.finite[i]:
+        if not finite_data[i]:
             rti.qp.reset()
             continue
         begin = time.perf_counter()
@@ -108,11 +108,11 @@ def _iterate(rtis: Sequence[Rti], plans: FloatArray, x0: FloatArray, h_ref: Floa
             solved[i] = True
     expand = time.perf_counter()
     new = plans.copy()
-    X_new, U_new, _ = views(cfg, new)
-    X_new += (batch.nodes @ steps[:, None, :, None])[..., 0]
-    U_new += steps[:, 1:].reshape(U_new.shape)
+    new[:, :x_end] += (batch.nodes @ steps[:, None, :, None]).reshape(b, x_end)
+    new_U = new[:, x_end : x_end + nd]
+    new_U += steps[:, 1:]
     finite: list[bool] = np.asarray(np.isfinite(new).all(axis=1)).tolist()
-    np.minimum(np.maximum(U_new, -cfg.u_max, out=U_new), cfg.u_max, out=U_new)
+    np.minimum(np.maximum(new_U, -cfg.u_max, out=new_U), cfg.u_max, out=new_U)
     step_norm = np.abs(steps[:, 1:]).max(axis=1).tolist()
     defect = batch.defect.tolist()
     ok = [s and f for s, f in zip(solved, finite, strict=True)]
@@ -122,7 +122,7 @@ def _iterate(rtis: Sequence[Rti], plans: FloatArray, x0: FloatArray, h_ref: Floa
             rti.qp.reset()
         reports.append(StepReport(ok[i], iterations[i], step_norm[i] if ok[i] else 0.0, defect[i]))
     condense_s = condensed - compiled + time.perf_counter() - expand
-    return Iteration(new, np.array(ok), reports, compiled - start, condense_s, qp_s)
+    return Iteration(new, ok, reports, compiled - start, condense_s, qp_s)
 
 
 class Rti:
