@@ -85,11 +85,15 @@ class NmpcController:
                 ctrl.reset(obs[i], h_ref[i])
                 own[i] = time.perf_counter() - start
             groups.setdefault(id(ctrl.rti.batched), []).append(i)
+        measured = np.empty((len(controllers), 9))
+        measured[:, :8] = states
+        measured[:, 8] = h_ref
+        if len(groups) == 1:  # the common case: one config
+            return cls._act_group(list(controllers), measured, own)
         actions: list[FloatArray] = [np.zeros(4)] * len(controllers)
         for members in groups.values():
             group = [controllers[i] for i in members]
-            measured = np.array([np.append(states[i], h_ref[i]) for i in members])
-            for i, u in zip(members, cls._act_group(group, measured, [own[i] for i in members]), strict=True):
+            for i, u in zip(members, cls._act_group(group, measured[members], [own[i] for i in members]), strict=True):
                 actions[i] = u
         return actions
 

@@ -8,6 +8,7 @@ builds never see a partial library). A second process only regenerates the sourc
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable, Sequence
 
 import casadi as ca
@@ -40,8 +41,9 @@ def native(f: ca.Function, compile: bool) -> tuple[NativeFunction, bool]:
     return call, False
 
 
+@functools.cache
 def chunks(size: int) -> list[int]:
-    """``size`` as a sum of powers of two up to ``MAX_CHUNK``, largest first."""
+    """``size`` as a sum of powers of two up to ``MAX_CHUNK``, largest first (cached: do not change it)."""
     parts = []
     while size:
         b = min(MAX_CHUNK, 1 << (size.bit_length() - 1))

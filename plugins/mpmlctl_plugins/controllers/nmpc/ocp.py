@@ -224,12 +224,13 @@ def trapezoid_weights(cfg: NmpcConfig) -> np.ndarray:
 def linearization(rhs: ca.Function, cfg: NmpcConfig) -> ca.Function:
     """Everything the RTI needs from CasADi at one iterate, in one (compiled) call, ready to condense.
 
-    ``linearize(X, U, h_ref) -> (S, R, C)`` with X the (8 x N+1) node states and U the (4 x N) controls:
+    ``linearize(X, U, h_ref) -> (S, R, C, defect)`` with X the (8 x N+1) node states and U the (4 x N) controls:
     S (8 x 13N) holds [A_k d_k B_k] per interval (sensitivities of the integrated interval end, and
     the shooting gap d_k = F(X_k, U_k) - X_{k+1}); R (7 x 9N) holds [dr/dx r] at the nodes 1..N
     (residuals and their state Jacobian) scaled by sqrt(w_k), C (9 x 9N) likewise [dc/dx c] for the
     path constraints, divided by ``CONSTRAINT_SCALE`` (node 0 is the fixed measured state). The last
-    column of each block multiplies the constant 1 of the condenser's homogeneous node rows.
+    column of each block multiplies the constant 1 of the condenser's homogeneous node rows. ``defect``
+    is the largest shooting gap max |d_k| (rad or rad/s).
     """
     n = cfg.intervals
     X = ca.MX.sym("X", NX, n + 1)
@@ -247,9 +248,9 @@ def linearization(rhs: ca.Function, cfg: NmpcConfig) -> ca.Function:
     inv_scale = 1.0 / CONSTRAINT_SCALE
     R = ca.horzcat(*[sqrt_w[k] * ca.horzcat(r_x[:, NX * k : NX * (k + 1)], r[:, k]) for k in range(n)])
     C = ca.horzcat(*[ca.diag(inv_scale) @ ca.horzcat(c_x[:, NX * k : NX * (k + 1)], c[:, k]) for k in range(n)])
-    return ca.Function(
-        "nmpc_linearize", [X, U, href], [ca.densify(o) for o in (S, R, C)], ["X", "U", "h_ref"], ["S", "R", "C"]
-    )
+    defect = ca.mmax(ca.fabs(gaps))
+    outputs = [ca.densify(o) for o in (S, R, C, defect)]
+    return ca.Function("nmpc_linearize", [X, U, href], outputs, ["X", "U", "h_ref"], ["S", "R", "C", "defect"])
 
 
 def hold_voltage(rhs: ca.Function, x: np.ndarray) -> np.ndarray:

@@ -202,7 +202,7 @@ class Condenser:
             udot_current,
             buffers.nodes_x,
             np.isfinite(L.reshape(b, -1) @ buffers.ones_L + J.reshape(b, -1) @ buffers.ones_J),
-            np.abs(blocks[:, :, NX]).max(axis=(1, 2)),
+            lin[3][:, 0],
         )
 
 
