@@ -5,6 +5,7 @@ See docs/nmpc.md for the formulation, the integrator and QP choices (with measur
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Mapping, Sequence
 from typing import ClassVar
@@ -74,7 +75,10 @@ class NmpcController:
                 f"nmpc: act_batch needs one observation and one h_ref per controller, got "
                 f"{len(controllers)} controllers, {len(obs)} observations and {len(h_ref)} setpoints"
             )
-        states = [cls._state(o) for o in obs]  # every shape is checked before any controller changes
+        measured = np.empty((len(controllers), 9))  # x0 and h_ref of each; every shape is checked first
+        for row, o, h in zip(measured, obs, h_ref, strict=True):
+            row[:4], row[4:8] = cls._checked(o)
+            row[8] = h
         if len({id(c) for c in controllers}) != len(controllers):
             raise ActionError("nmpc: act_batch got the same controller twice; each run needs its own controller")
         own = [0.0] * len(controllers)
@@ -85,9 +89,6 @@ class NmpcController:
                 ctrl.reset(obs[i], h_ref[i])
                 own[i] = time.perf_counter() - start
             groups.setdefault(id(ctrl.rti.batched), []).append(i)
-        measured = np.empty((len(controllers), 9))
-        measured[:, :8] = states
-        measured[:, 8] = h_ref
         if len(groups) == 1:  # the common case: one config
             return cls._act_group(list(controllers), measured, own)
         actions: list[FloatArray] = [np.zeros(4)] * len(controllers)
@@ -135,7 +136,7 @@ class NmpcController:
                 plans[[i for i, t in zip(evaluated, take, strict=True) if t]] = it.plans[take]
         X, U, u_prev = views(cfg, plans)
         np.minimum(np.maximum(U[:, 0], -cfg.u_max), cfg.u_max, out=u_prev)  # the output: within +-u_max ...
-        if not np.isfinite(u_prev).all():  # ... and finite (the last line of defence)
+        if not math.isfinite(u_prev.sum()):  # ... and finite (the last line of defence)
             u_prev[~np.isfinite(u_prev).all(axis=1)] = 0.0
         Rti.shift(rtis[0].theta, X, U)
         elapsed = time.perf_counter() - start
@@ -158,12 +159,16 @@ class NmpcController:
         return list(u_prev.copy())
 
     @staticmethod
-    def _state(obs: Observation) -> FloatArray:
+    def _checked(obs: Observation) -> tuple[FloatArray, FloatArray]:
         q = np.asarray(obs.q, dtype=float)
         qdot = np.asarray(obs.qdot, dtype=float)
         if q.shape != (4,) or qdot.shape != (4,):
             raise ActionError(f"nmpc: the observation needs q and qdot of shape (4,), got {q.shape} and {qdot.shape}")
-        return np.concatenate([q, qdot])
+        return q, qdot
+
+    @classmethod
+    def _state(cls, obs: Observation) -> FloatArray:
+        return np.concatenate(cls._checked(obs))
 
     def snapshot(self) -> State:
         """The warm start: node states X, controls U, last control, QP multipliers, counters."""

@@ -17,7 +17,9 @@ controller's QP is bit-identical whatever batch it is condensed in (tested for b
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import daqp  # type: ignore[import-not-found, unused-ignore]
 import numpy as np
@@ -230,8 +232,7 @@ class _Buffers:
         self.ones_J = np.ones(n * NC * (1 + nd))
 
 
-@dataclass(frozen=True)
-class QpResult:
+class QpResult(NamedTuple):
     z: FloatArray
     success: bool
     iterations: int
@@ -270,9 +271,19 @@ class QpSolver:
         self.no_index = np.zeros(0, dtype=np.intp)
         self.sense = np.zeros(n_z + n_rows, dtype=np.int32)
         """Every constraint an inequality (DAQP reads it, does not write it)."""
-        self.dual: FloatArray | None = None
-        """Multipliers of the last solve: n_z simple bounds, then all n_rows rows (zero when dropped)."""
+        self._dual: FloatArray | None = None
+        self._rows_active = False
         self.rows_used = 0
+
+    @property
+    def dual(self) -> FloatArray | None:
+        """Multipliers of the last solve: n_z simple bounds, then all n_rows rows (zero when dropped)."""
+        return self._dual
+
+    @dual.setter
+    def dual(self, value: FloatArray | None) -> None:
+        self._dual = value
+        self._rows_active = value is not None and bool(value[self.n_z :].any())
 
     def reset(self) -> None:
         """Forget the warm start (the next solve starts from an empty active set)."""
@@ -280,8 +291,7 @@ class QpSolver:
 
     def _select(self, qp: Qp) -> BoolArray | None:
         """The working rows, or None when there is none (the common case)."""
-        active = self.dual is not None and bool(self.dual[self.n_z :].any())
-        if not (qp.any_near or active or self.udot_rows):
+        if not (qp.any_near or self._rows_active or self.udot_rows):
             return None
         keep = np.ones(self.n_rows, dtype=bool)
         keep[: self.soft_rows] = qp.near
@@ -301,12 +311,17 @@ class QpSolver:
         lower = np.clip(np.concatenate((lbz[variables], lba[rows])), -INF, INF)
         return variables, [H[np.ix_(variables, variables)], g[variables], A[np.ix_(rows, variables)], upper, lower]
 
-    def _violated(self, qp: Qp, z1: FloatArray) -> BoolArray:
-        """Every row's violation beyond ``TOLERANCE`` (n_rows,) at z, given as z1 = (1, z)."""
+    def _violated(self, qp: Qp, z1: FloatArray, slacks: bool) -> BoolArray:
+        """Every row's violation beyond ``TOLERANCE`` (n_rows,) at z, given as z1 = (1, z).
+
+        Without ``slacks`` every slack in z is 0 (the QP had no working row), so none is subtracted.
+        """
         n, nd = self.cfg.intervals, self.n_du
         condenser = qp.condenser
         value = (qp.J.reshape(n * NC, 1 + nd) @ z1[: 1 + nd]).reshape(n, 1, NC)
-        excess = value * condenser.sign - z1[1 + nd :, None, None]  # the slack relaxes both sides
+        excess = value * condenser.sign
+        if slacks:
+            excess -= z1[1 + nd :, None, None]  # a slack relaxes both sides of its node's rows
         soft: BoolArray = (excess > condenser.violation_bound).reshape(self.soft_rows)
         if qp.udot_current is None:
             return soft
@@ -340,10 +355,10 @@ class QpSolver:
             )
             iterations += int(info["iterations"])
             z[variables] = solution
-            if exitflag != 1 or not np.isfinite(solution).all():
+            if exitflag != 1 or not math.isfinite(solution.sum()):
                 self.dual = None
                 return QpResult(z, False, iterations)
-            violated = self._violated(qp, z1)
+            violated = self._violated(qp, z1, keep is not None)
             if keep is not None:
                 violated &= ~keep
             if not violated.any():
