@@ -121,7 +121,8 @@ class NmpcController:
             for j, done, seconds in zip(evaluated, it.reports, it.qp_s, strict=True):
                 reports[j], qp_s[j] = done, seconds
         # Each controller is charged the shared work and its own reset and QP, not the others' QPs.
-        offset = [own_s[i] + qp_s[i] - sum(qp_s) for i in range(len(rtis))]
+        all_qp_s = sum(qp_s)
+        offset = [own + qp - all_qp_s for own, qp in zip(own_s, qp_s, strict=True)]
         timed_out = [False] * len(rtis)
         if cfg.max_step_ms is not None:
             elapsed = time.perf_counter() - start

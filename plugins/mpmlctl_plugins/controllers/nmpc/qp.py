@@ -367,7 +367,8 @@ class QpSolver:
                 full[variables] = lam[: lam.size - rows.size]
                 if rows.size:
                     full[n + rows] = lam[lam.size - rows.size :]
-                self.dual = full
+                self._dual = full  # (the setter's scan for active rows is only needed with rows)
+                self._rows_active = bool(rows.size) and bool(full[n:].any())
                 self.rows_used = int(rows.size)
                 return QpResult(z, True, iterations)
             keep = violated if keep is None else keep | violated
