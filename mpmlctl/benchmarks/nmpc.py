@@ -1,11 +1,13 @@
 """NMPC benchmark: closed-loop step time, cold and warm build, and the speed-up over plain sqpmethod.
 
 - ``nmpc.step_ms``: ``act`` (feedback + preparation) over >= 1000 closed-loop steps on the ideal plant.
-- ``nmpc.part_us.*``: the same steps split into the compiled linearisation, the numpy condensing, the
-  QP (working rows and DAQP) and the Python around them (medians per ``act``, from the controller's
-  ``info`` timings; ``step_parts`` returns them for a breakdown).
+- ``nmpc.part_us.*``: the same steps split into the compiled linearisation, the numpy condensing
+  (with the expansion of the QP solution), the QP (working rows and DAQP) and the Python around them
+  (medians per ``act``, from the controller's ``info`` timings, which start once the observations are
+  checked; ``step_parts`` returns them for a breakdown).
 - ``nmpc.batch10.step_ms_per_controller``: ten controllers in lock-step through ``act_batch`` (one
-  mapped compiled call per step), wall time per step divided by ten.
+  mapped compiled call and one vectorised condensing per step, the QPs one by one), wall time per
+  step divided by ten.
 - ``nmpc.build_s.cold`` / ``.warm``: a fresh process building the controller with an empty / a filled
   compile cache (imports included, interpreter start-up excluded).
 - ``nmpc.speedup_vs_plain_sqp``: the same problem (same integrator, objective, bounds) through CasADi's
