@@ -34,8 +34,12 @@ def native(f: ca.Function, compile: bool) -> tuple[NativeFunction, bool]:
         compiled = CompiledFunction(f)
         return compiled.call_views, compiled.native
 
+    shapes = [f.size_in(i) for i in range(f.n_in())]
+
     def call(*args: FloatArray) -> list[FloatArray]:
-        out = f.call([np.asarray(a, dtype=float) for a in args])
+        out = f.call(
+            [np.asarray(a, dtype=float).reshape(shape, order="F") for a, shape in zip(args, shapes, strict=True)]
+        )
         return [np.asarray(o, dtype=float).ravel(order="F") for o in out]
 
     return call, False

@@ -280,3 +280,16 @@ def test_act_batch_is_bit_identical_for_any_batch_size(
                 k: v for k, v in b.info.items() if k not in TIMING
             }
     assert rows_used > 0  # some QPs were solved with working rows, not only under simple bounds
+
+
+def test_uncompiled_machinery_acts_like_the_compiled(make_controller: Callable[..., NmpcController]) -> None:
+    """``compile = false`` (CasADi's VM, flat inputs reshaped to the function's) gives the compiled result."""
+    compiled, vm = make_controller(), make_controller(compile=False)
+    for ctrl in (compiled, vm):
+        ctrl.reset(observation(SITTING), params.H_HIGH)
+    for step in range(2):
+        x = SITTING + 0.01 * np.sin(np.arange(8) + step)
+        np.testing.assert_allclose(
+            vm.act(observation(x), params.H_HIGH), compiled.act(observation(x), params.H_HIGH), atol=1e-9
+        )
+        assert vm.info["fallback"] == 0.0
