@@ -5,6 +5,7 @@ See docs/nmpc.md for the formulation, the integrator and QP choices (with measur
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Mapping, Sequence
 from typing import ClassVar
@@ -15,7 +16,7 @@ from pydantic import BaseModel
 from mpmlctl.contracts import FloatArray, Observation, State
 from mpmlctl.errors import ActionError, ConfigError
 from mpmlctl_plugins.controllers.nmpc.config import NmpcConfig, Weights
-from mpmlctl_plugins.controllers.nmpc.rti import Rti
+from mpmlctl_plugins.controllers.nmpc.rti import Rti, StepReport, iterate, views
 
 __all__ = ["NmpcConfig", "NmpcController", "Weights"]
 
@@ -62,85 +63,113 @@ class NmpcController:
     def act_batch(
         cls, controllers: Sequence[NmpcController], obs: Sequence[Observation], h_ref: Sequence[float]
     ) -> list[FloatArray]:
-        """``act`` of every controller, with one compiled call per config for all of them.
+        """``act`` of every controller; the controllers of one config share the numpy and compiled work.
 
-        Each controller gets exactly what its own ``act`` would give (the mapped call runs the same
-        C per controller; the QPs are solved one by one). Its ``step_ms`` (and the ``max_step_ms``
-        time-out) counts the whole shared compiled call of its config plus its own QP and bookkeeping.
+        Each controller gets exactly what its own ``act`` would give: ``act`` is this with one
+        controller, and every shared operation works controller by controller (``qp`` module). Its
+        ``step_ms`` (and the ``max_step_ms`` time-out) counts the whole shared work of its config
+        (compiled call, condensing, expansion, bookkeeping) plus its own reset and QP.
         """
         if not len(controllers) == len(obs) == len(h_ref):
             raise ActionError(
                 f"nmpc: act_batch needs one observation and one h_ref per controller, got "
                 f"{len(controllers)} controllers, {len(obs)} observations and {len(h_ref)} setpoints"
             )
-        states = [cls._state(o) for o in obs]  # every shape is checked before any controller changes
+        measured = np.empty((len(controllers), 9))  # x0 and h_ref of each; every shape is checked first
+        for row, o, h in zip(measured, obs, h_ref, strict=True):
+            row[:4], row[4:8] = cls._checked(o)
+            row[8] = h
         if len({id(c) for c in controllers}) != len(controllers):
             raise ActionError("nmpc: act_batch got the same controller twice; each run needs its own controller")
         own = [0.0] * len(controllers)
         groups: dict[int, list[int]] = {}
-        backups: list[State | None] = []
-        for i, (ctrl, x0, h) in enumerate(zip(controllers, states, h_ref, strict=True)):
-            start = time.perf_counter()
+        for i, ctrl in enumerate(controllers):
             if not ctrl._started:
-                ctrl.reset(obs[i], h)
-            backups.append(ctrl.rti.snapshot() if ctrl.config.max_step_ms is not None else None)
-            if np.all(np.isfinite(x0)) and np.isfinite(h):
-                groups.setdefault(id(ctrl.rti.batched), []).append(i)
-            own[i] = time.perf_counter() - start
-        outputs: dict[int, list[FloatArray]] = {}
-        shared = [0.0] * len(controllers)
+                start = time.perf_counter()
+                ctrl.reset(obs[i], h_ref[i])
+                own[i] = time.perf_counter() - start
+            groups.setdefault(id(ctrl.rti.batched), []).append(i)
+        if len(groups) == 1:  # the common case: one config
+            return cls._act_group(list(controllers), measured, own)
+        actions: list[FloatArray] = [np.zeros(4)] * len(controllers)
         for members in groups.values():
-            start = time.perf_counter()
-            batched = controllers[members[0]].rti.batched
-            results = batched([controllers[i].rti.inputs(states[i], h_ref[i]) for i in members])
-            elapsed = time.perf_counter() - start
-            for i, out in zip(members, results, strict=True):
-                outputs[i], shared[i] = out, elapsed
-        return [ctrl._finish(outputs.get(i), backups[i], shared[i], own[i]) for i, ctrl in enumerate(controllers)]
-
-    def _finish(
-        self, outputs: list[FloatArray] | None, backup: State | None, shared_s: float, own_s: float
-    ) -> FloatArray:
-        """The rest of one ``act`` after the compiled call (``outputs`` None: nothing was evaluated)."""
-        start = time.perf_counter()
-        report = self.rti.step(outputs) if outputs is not None else None
-        limit = self.config.max_step_ms
-        elapsed_ms = 1e3 * (shared_s + own_s + time.perf_counter() - start)
-        timed_out = limit is not None and elapsed_ms > limit
-        if timed_out and backup is not None:
-            self.rti.restore(backup)
-        fallback = report is None or not report.success or timed_out
-        u = self._safe(self.rti.U[0])
-        self.rti.u_prev[:] = u
-        self.rti.shift()
-        self._fallbacks += int(fallback)
-        self._info = {
-            "fallback": float(fallback),
-            "fallback_total": float(self._fallbacks),
-            "timeout": float(timed_out),
-            "qp_iter": float(report.qp_iter if report else 0),
-            "step_norm": float(report.step_norm if report else 0.0),
-            "defect": float(report.defect if report else 0.0),
-            "step_ms": 1e3 * (shared_s + own_s + time.perf_counter() - start),
-            "compiled_ms": 1e3 * shared_s,
-            "condense_ms": 1e3 * (self.rti.seconds["condense"] if outputs is not None else 0.0),
-            "qp_ms": 1e3 * (self.rti.seconds["qp"] if outputs is not None else 0.0),
-        }
-        return u
-
-    def _safe(self, u: FloatArray) -> FloatArray:
-        """The last line of defence: finite and within +-u_max, else zero volts."""
-        u_max = self.config.u_max
-        out = np.clip(np.asarray(u, dtype=float), -u_max, u_max)
-        return out if np.all(np.isfinite(out)) else np.zeros(4)
+            group = [controllers[i] for i in members]
+            for i, u in zip(members, cls._act_group(group, measured[members], [own[i] for i in members]), strict=True):
+                actions[i] = u
+        return actions
 
     @staticmethod
-    def _state(obs: Observation) -> FloatArray:
+    def _act_group(controllers: list[NmpcController], measured: FloatArray, own_s: list[float]) -> list[FloatArray]:
+        """One act of controllers of one config; ``measured`` (B, 9) holds each state x0 and h_ref."""
+        start = time.perf_counter()
+        rtis = [c.rti for c in controllers]
+        cfg = rtis[0].cfg
+        plans = np.array([r.plan for r in rtis])
+        duals = [r.qp.dual for r in rtis]  # solves replace the array, never change it
+        valid: list[bool] = np.asarray(
+            np.isfinite(measured).all(axis=1)
+        ).tolist()  # the others are left out and fall back
+        evaluated = [i for i, v in enumerate(valid) if v]
+        everyone = len(evaluated) == len(rtis)
+        reports: list[StepReport | None] = [None] * len(rtis)
+        qp_s = [0.0] * len(rtis)
+        compiled_s = condense_s = 0.0
+        if evaluated:
+            subset = slice(None) if everyone else evaluated
+            it = iterate([rtis[i] for i in evaluated], plans[subset], measured[subset, :8], measured[subset, 8])
+            compiled_s, condense_s = it.compiled_s, it.condense_s
+            for j, done, seconds in zip(evaluated, it.reports, it.qp_s, strict=True):
+                reports[j], qp_s[j] = done, seconds
+        # Each controller is charged the shared work and its own reset and QP, not the others' QPs.
+        all_qp_s = sum(qp_s)
+        offset = [own + qp - all_qp_s for own, qp in zip(own_s, qp_s, strict=True)]
+        timed_out = [False] * len(rtis)
+        if cfg.max_step_ms is not None:
+            elapsed = time.perf_counter() - start
+            timed_out = [1e3 * (elapsed + o) > cfg.max_step_ms for o in offset]
+            for i in (i for i, late in enumerate(timed_out) if late):
+                rtis[i].qp.dual = duals[i]  # the plan from before the step is kept, so are its multipliers
+        if evaluated:
+            take = [ok and not timed_out[i] for i, ok in zip(evaluated, it.ok, strict=True)]
+            if everyone and all(take):
+                plans = it.plans
+            else:
+                plans[[i for i, t in zip(evaluated, take, strict=True) if t]] = it.plans[take]
+        X, U, u_prev = views(cfg, plans)
+        np.minimum(np.maximum(U[:, 0], -cfg.u_max), cfg.u_max, out=u_prev)  # the output: within +-u_max ...
+        if not math.isfinite(u_prev.sum()):  # ... and finite (the last line of defence)
+            u_prev[~np.isfinite(u_prev).all(axis=1)] = 0.0
+        Rti.shift(rtis[0].theta, X, U)
+        elapsed = time.perf_counter() - start
+        for i, (ctrl, rti, report) in enumerate(zip(controllers, rtis, reports, strict=True)):
+            rti.plan[:] = plans[i]
+            fallback = report is None or not report.success or timed_out[i]
+            ctrl._fallbacks += fallback
+            ctrl._info = {
+                "fallback": float(fallback),
+                "fallback_total": float(ctrl._fallbacks),
+                "timeout": float(timed_out[i]),
+                "qp_iter": float(report.qp_iter if report else 0),
+                "step_norm": report.step_norm if report else 0.0,
+                "defect": report.defect if report else 0.0,
+                "step_ms": 1e3 * (elapsed + offset[i]),
+                "compiled_ms": 1e3 * compiled_s,
+                "condense_ms": 1e3 * condense_s,
+                "qp_ms": 1e3 * qp_s[i],
+            }
+        return list(u_prev.copy())
+
+    @staticmethod
+    def _checked(obs: Observation) -> tuple[FloatArray, FloatArray]:
         q = np.asarray(obs.q, dtype=float)
         qdot = np.asarray(obs.qdot, dtype=float)
         if q.shape != (4,) or qdot.shape != (4,):
             raise ActionError(f"nmpc: the observation needs q and qdot of shape (4,), got {q.shape} and {qdot.shape}")
-        return np.concatenate([q, qdot])
+        return q, qdot
+
+    @classmethod
+    def _state(cls, obs: Observation) -> FloatArray:
+        return np.concatenate(cls._checked(obs))
 
     def snapshot(self) -> State:
         """The warm start: node states X, controls U, last control, QP multipliers, counters."""

@@ -214,28 +214,43 @@ def interval_function(rhs: ca.Function, cfg: NmpcConfig, sensitivities: bool = T
     return _rk4_interval(rhs, cfg, sensitivities)
 
 
-def linearization(rhs: ca.Function, cfg: NmpcConfig) -> ca.Function:
-    """Everything the RTI needs from CasADi at one iterate, in one (compiled) call.
+def trapezoid_weights(cfg: NmpcConfig) -> np.ndarray:
+    """The objective's weights w_k of nodes 1..N (s): T each, T/2 at the last; node 0 is fixed (a constant)."""
+    weights = np.full(cfg.intervals, cfg.interval_s)
+    weights[-1] /= 2
+    return weights
 
-    ``linearize(X, U, h_ref) -> (Xn, S, R, Rjac, C, Cjac)`` with X the (8 x N+1) node states and U the
-    (4 x N) controls: Xn (8 x N) the integrated interval ends, S (8 x 12N) their sensitivities
-    [A_k B_k], and the residuals R (7 x N), path constraints C (9 x N) and their state Jacobians
-    (7 x 8N, 9 x 8N) at the nodes 1..N (node 0 is the fixed measured state).
+
+def linearization(rhs: ca.Function, cfg: NmpcConfig) -> ca.Function:
+    """Everything the RTI needs from CasADi at one iterate, in one (compiled) call, ready to condense.
+
+    ``linearize(X, U, h_ref) -> (S, R, C, defect)`` with X the (8 x N+1) node states and U the (4 x N) controls:
+    S (8 x 13N) holds [A_k d_k B_k] per interval (sensitivities of the integrated interval end, and
+    the shooting gap d_k = F(X_k, U_k) - X_{k+1}); R (7 x 9N) holds [dr/dx r] at the nodes 1..N
+    (residuals and their state Jacobian) scaled by sqrt(w_k), C (9 x 9N) likewise [dc/dx c] for the
+    path constraints, divided by ``CONSTRAINT_SCALE`` (node 0 is the fixed measured state). The last
+    column of each block multiplies the constant 1 of the condenser's homogeneous node rows. ``defect``
+    is the largest shooting gap max |d_k| (rad or rad/s).
     """
     n = cfg.intervals
     X = ca.MX.sym("X", NX, n + 1)
     U = ca.MX.sym("U", NU, n)
     href = ca.MX.sym("h_ref")
-    Xn, S = interval_function(rhs, cfg).map(n)(X[:, :n], U)
-    R, Rjac = residuals(cfg).map(n)(X[:, 1:], ca.repmat(href, 1, n))
-    C, Cjac = path_constraints().map(n)(X[:, 1:])
-    return ca.Function(
-        "nmpc_linearize",
-        [X, U, href],
-        [ca.densify(o) for o in (Xn, S, R, Rjac, C, Cjac)],
-        ["X", "U", "h_ref"],
-        ["Xn", "S", "R", "Rjac", "C", "Cjac"],
+    Xn, sens = interval_function(rhs, cfg).map(n)(X[:, :n], U)
+    gaps = Xn - X[:, 1:]
+    m = NX + NU
+    S = ca.horzcat(
+        *[ca.horzcat(sens[:, m * k : m * k + NX], gaps[:, k], sens[:, m * k + NX : m * (k + 1)]) for k in range(n)]
     )
+    r, r_x = residuals(cfg).map(n)(X[:, 1:], ca.repmat(href, 1, n))
+    c, c_x = path_constraints().map(n)(X[:, 1:])
+    sqrt_w = np.sqrt(trapezoid_weights(cfg))
+    inv_scale = 1.0 / CONSTRAINT_SCALE
+    R = ca.horzcat(*[sqrt_w[k] * ca.horzcat(r_x[:, NX * k : NX * (k + 1)], r[:, k]) for k in range(n)])
+    C = ca.horzcat(*[ca.diag(inv_scale) @ ca.horzcat(c_x[:, NX * k : NX * (k + 1)], c[:, k]) for k in range(n)])
+    defect = ca.mmax(ca.fabs(gaps))
+    outputs = [ca.densify(o) for o in (S, R, C, defect)]
+    return ca.Function("nmpc_linearize", [X, U, href], outputs, ["X", "U", "h_ref"], ["S", "R", "C", "defect"])
 
 
 def hold_voltage(rhs: ca.Function, x: np.ndarray) -> np.ndarray:
