@@ -1,19 +1,25 @@
 """Run folders: what is needed to understand, resume and evaluate a training run.
 
     runs/<profile>/<date>-s<seed>/
-        run.json           profile name, seed, command, package versions, status
+        run.json           profile name, seed, steps, command, package versions, status, sha256 of
+                           profile.toml, and a sha256 of its own other fields
+        run.lock           flock()ed by the one process training the run; holds its PID
         profile.toml       the resolved profile (overrides applied)
         metrics.csv        one row per greedy test episode
         episodes.csv       one row per learning episode (falls, violations, ...)
-        checkpoints/<steps>/  state.npz + meta.json (sha256 of state.npz) + copies of both CSVs
+        checkpoints/<steps>/  state.npz + copies of both CSVs + meta.json (their sha256, the RNG state,
+                              the counters, the profile's sha256, and a sha256 of all of these)
         final/             the same layout, written once at the end
 
 Nothing is pickled: arrays go to .npz (loaded with allow_pickle=False), everything else to JSON/CSV.
+Everything a resume reads is covered by a checksum.
 """
 
 from __future__ import annotations
 
 import csv
+import errno
+import fcntl
 import hashlib
 import io
 import json
@@ -21,20 +27,25 @@ import os
 import platform
 import shutil
 import sys
+import tempfile
+import tomllib
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeGuard
 
 import numpy as np
 
-from mpmlctl.atomic import fsync_dir, write_bytes, write_text
+from mpmlctl import atomic
 from mpmlctl.contracts import State
-from mpmlctl.errors import RunError
-from mpmlctl.profiles import Profile, profile_from_dict, read_toml
+from mpmlctl.errors import HardwareError, MpmlError, RunError
+from mpmlctl.profiles import Profile, profile_from_dict
 
-FORMAT = 1
+FORMAT = 2
+"""2: checksums of run.json, profile.toml and checkpoint metadata, and the run lock."""
+LOCK_FILE = "run.lock"
+DISK_FULL = frozenset({errno.ENOSPC, errno.EDQUOT})
 MIN_FREE_BYTES = 200 * 2**20
 """A 10^6-step run with its checkpoints stays well below this."""
 KEEP_CHECKPOINTS = 2
@@ -56,14 +67,68 @@ def check_writable(folder: Path) -> None:
     probe_root = folder
     while not probe_root.exists():
         probe_root = probe_root.parent
-    if not probe_root.is_dir() or not os.access(probe_root, os.W_OK | os.X_OK):
-        raise RunError(f"output folder '{folder}' is not writable ('{probe_root}' refuses writes); choose --out DIR")
+    try:  # a real write: permission bits say nothing for root, nor for /proc or a read-only mount
+        os.rmdir(tempfile.mkdtemp(prefix=".mpmlctl-probe.", dir=probe_root))
+    except OSError as exc:
+        raise RunError(
+            f"output folder '{folder}' is not writable: it cannot be created or written there ('{probe_root}'"
+            f" refuses it: {exc.strerror}); choose --out DIR"
+        ) from None
     free = shutil.disk_usage(probe_root).free
     if free < MIN_FREE_BYTES:
         raise RunError(
             f"output folder '{folder}' has {free / 2**20:.0f} MB free, a run needs {MIN_FREE_BYTES / 2**20:.0f} MB;"
             " free space or choose --out DIR"
         )
+
+
+def disk_full(exc: BaseException) -> TypeGuard[OSError]:
+    return isinstance(exc, OSError) and exc.errno in DISK_FULL
+
+
+def _json_sha(data: dict[str, Any]) -> str:
+    """sha256 of a JSON object in one canonical spelling (what is read back is what was written)."""
+    return hashlib.sha256(json.dumps(data, sort_keys=True, separators=(",", ":")).encode()).hexdigest()
+
+
+def _with_sha(data: dict[str, Any], key: str) -> dict[str, Any]:
+    body = {k: v for k, v in data.items() if k != key}
+    return {**body, key: _json_sha(body)}
+
+
+def _sha_matches(data: dict[str, Any], key: str) -> bool:
+    return data.get(key) == _json_sha({k: v for k, v in data.items() if k != key})
+
+
+def _lock(path: Path, *, create: bool) -> int | None:
+    """An exclusive flock on ``path``: its descriptor, or None when another process holds it.
+
+    The kernel drops the lock when the process dies, however it dies, so a stale lock cannot exist.
+    """
+    fd = os.open(path, os.O_RDWR | (os.O_CREAT if create else 0), 0o666 & ~atomic.UMASK)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        os.close(fd)
+        return None
+    except BaseException:
+        os.close(fd)
+        raise
+    os.ftruncate(fd, 0)
+    os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
+    return fd
+
+
+def _remove_abandoned_creations(parent: Path) -> None:
+    """Staging folders of run creations whose process died (their lock is free)."""
+    for staging in parent.glob(".*.creating"):
+        try:
+            fd = _lock(staging / LOCK_FILE, create=False)
+        except OSError:
+            continue  # not yet locked by its creator, or already gone
+        if fd is not None:
+            shutil.rmtree(staging, ignore_errors=True)
+            os.close(fd)
 
 
 def rows_to_csv(rows: list[dict[str, Any]], columns: list[str]) -> str:
@@ -108,6 +173,9 @@ class Checkpoint:
 @dataclass
 class RunFolder:
     path: Path
+    lock_fd: int | None = field(default=None, repr=False)
+    created_parents: list[Path] = field(default_factory=list, repr=False)
+    """Folders above the run that creating it made, deepest first: removed with a run of no value."""
 
     @property
     def info_path(self) -> Path:
@@ -124,37 +192,142 @@ class RunFolder:
             raise RunError(
                 f"'{self.path}' is not a run folder (no run.json); give a folder made by 'mpmlctl train'"
             ) from None
-        except (OSError, json.JSONDecodeError) as exc:
-            raise RunError(f"{self.info_path}: unreadable run description ({exc})") from exc
+        except (OSError, json.JSONDecodeError, UnicodeDecodeError) as exc:
+            raise RunError(f"{self.info_path}: unreadable run description ({exc}); start a new run") from exc
         if not isinstance(data, dict) or data.get("format") != FORMAT:
-            raise RunError(f"{self.info_path}: unknown run format; it was written by another version of mpmlctl")
+            raise RunError(
+                f"{self.info_path}: unknown run format; it was written by another version of mpmlctl, which can"
+                " resume and evaluate it"
+            )
+        if not _sha_matches(data, "sha256"):
+            raise RunError(f"{self.info_path} was changed or damaged (checksum mismatch); start a new run")
+        for key, kind in (("profile", str), ("seed", int), ("profile_sha256", str)):
+            if not isinstance(data.get(key), kind):
+                raise RunError(f"{self.info_path} lacks '{key}'; it was not written by 'mpmlctl train'")
         return data
 
     def profile(self) -> Profile:
-        """The resolved profile the run was trained with."""
+        """The resolved profile the run was trained with, exactly as it was written."""
+        info = self.info()
         path = self.path / "profile.toml"
-        return profile_from_dict(read_toml(path), str(self.info()["profile"]), str(path))
+        try:
+            data = path.read_bytes()
+        except OSError as exc:
+            raise RunError(f"{path}: cannot read the run's profile ({exc.strerror}); start a new run") from None
+        if hashlib.sha256(data).hexdigest() != info["profile_sha256"]:
+            raise RunError(
+                f"{path} differs from the profile the run was started with (checksum mismatch); put the original"
+                " back, or start a new run with the changed profile"
+            )
+        return profile_from_dict(tomllib.loads(data.decode("utf-8")), info["profile"], str(path))
 
     def update_info(self, **changes: Any) -> None:
-        data = self.info()
-        data.update(changes)
-        write_text(self.info_path, json.dumps(data, indent=2))
+        atomic.write_text(self.info_path, json.dumps(_with_sha({**self.info(), **changes}, "sha256"), indent=2))
 
     @classmethod
     def create(cls, path: Path, profile_toml: str, info: dict[str, Any]) -> RunFolder:
-        """Create the folder whole (written under a temporary name, then renamed into place)."""
+        """Create the folder whole (staged under a temporary name, then renamed) and locked for this process."""
         if path.exists():
             raise RunError(f"run folder '{path}' already exists; use --resume {path} or another --out")
+        created = [p for p in (path.parent, *path.parent.parents) if not p.exists()]
         path.parent.mkdir(parents=True, exist_ok=True)
-        staging = path.parent / f".{path.name}.creating"
-        shutil.rmtree(staging, ignore_errors=True)
-        staging.mkdir()
-        (staging / "checkpoints").mkdir()
-        write_text(staging / "profile.toml", profile_toml)
-        write_text(staging / "run.json", json.dumps({"format": FORMAT, **info}, indent=2))
-        os.rename(staging, path)
-        fsync_dir(path.parent)
-        return cls(path)
+        _remove_abandoned_creations(path.parent)
+        staging = Path(tempfile.mkdtemp(prefix=f".{path.name}.", suffix=".creating", dir=path.parent))
+        run = cls(staging, created_parents=created)
+        try:
+            run.lock_fd = _lock(staging / LOCK_FILE, create=True)
+            (staging / "checkpoints").mkdir()
+            atomic.write_text(staging / "profile.toml", profile_toml)
+            digest = hashlib.sha256(profile_toml.encode()).hexdigest()
+            info = _with_sha({"format": FORMAT, **info, "profile_sha256": digest}, "sha256")
+            atomic.write_text(staging / "run.json", json.dumps(info, indent=2))
+            try:
+                os.rename(staging, path)  # the lock's descriptor follows the folder
+            except OSError:
+                raise RunError(f"run folder '{path}' already exists; use --resume {path} or another --out") from None
+            run.path = path
+            atomic.fsync_dir(path.parent)
+        except BaseException:
+            run.discard()
+            raise
+        return run
+
+    @classmethod
+    def open_for_training(cls, path: Path) -> RunFolder:
+        """The run at ``path``, locked for this process, without what an earlier process left half-written."""
+        run = cls(path)
+        run.info()  # a run folder, before anything is written into it
+        try:
+            run.lock_fd = _lock(path / LOCK_FILE, create=True)
+        except OSError as exc:
+            raise RunError(f"run folder '{path}' cannot be written ({exc.strerror}); check its permissions") from None
+        if run.lock_fd is None:
+            holder = (path / LOCK_FILE).read_text(encoding="utf-8", errors="replace").strip() or "unknown"
+            raise RunError(
+                f"run folder '{path}' is being trained by another process (PID {holder});"
+                " wait for it to end or stop it, then resume"
+            )
+        run.remove_leftovers()
+        return run
+
+    def unlock(self) -> None:
+        if self.lock_fd is not None:
+            os.close(self.lock_fd)
+            self.lock_fd = None
+
+    def remove_leftovers(self) -> None:
+        """Temporary files and staging folders of writes that a killed process never finished."""
+        for folder in (self.path, self.checkpoints):
+            for leftover in folder.glob(".*"):
+                if leftover.name.endswith(".tmp") and leftover.is_file():
+                    leftover.unlink(missing_ok=True)
+                elif leftover.name.endswith(".staging") and leftover.is_dir():
+                    shutil.rmtree(leftover, ignore_errors=True)
+
+    def holds_results(self) -> bool:
+        """Whether anything learned is in the folder (a checkpoint or metrics): then it is never deleted."""
+        names = ("final", "metrics.csv", "episodes.csv")
+        return bool(self.checkpoint_folders()) or any((self.path / n).exists() for n in names)
+
+    def discard(self) -> None:
+        """Remove a run that holds nothing of value, and the folders made only for it."""
+        self.unlock()
+        shutil.rmtree(self.path, ignore_errors=True)
+        for parent in self.created_parents:
+            try:
+                parent.rmdir()
+            except OSError:
+                break  # something else lives there now
+
+    def stopped(self, exc: MpmlError | OSError, *, fresh: bool) -> MpmlError:
+        """Record why training stopped mid-run; the error to show, saying what to do next.
+
+        ``fresh``: the run was created by this process (a resumed run is never removed).
+        """
+        full = disk_full(exc)
+        cause = f"no space left on device (writing '{exc.filename}')" if disk_full(exc) else str(exc)
+        error = RunError if full or not isinstance(exc, MpmlError) else type(exc)
+        if fresh and not full and not self.holds_results():
+            self.discard()
+            return error(f"{cause}; nothing was saved yet, so the run folder was removed")
+        status = "stopped: disk full" if full else "stopped"
+        try:
+            self.update_info(status=status, error=cause)
+            unrecorded = ""
+        except (OSError, MpmlError) as problem:
+            unrecorded = f"; its status could not be recorded ({problem})"
+        steps = self.last_checkpoint_steps()
+        kept = f"checkpoint at step {steps}" if steps is not None else "no checkpoint yet: a resume starts at step 0"
+        resume = f"mpmlctl train --resume {self.path}"
+        if full:
+            return error(f"{cause}; the run is kept ({kept}){unrecorded}; free space, then resume with: {resume}")
+        if isinstance(exc, HardwareError):
+            return error(f"{cause}; the run is kept, resume with: {resume} ({kept}){unrecorded}")
+        # a simulation replays the same steps bit for bit: resumed as it is, it stops here again
+        return error(
+            f"{cause}; the run is kept ({kept}){unrecorded}, but a resume replays the same steps:"
+            f" fix the cause first, then resume with: {resume}"
+        )
 
     def write_tables(
         self,
@@ -165,8 +338,8 @@ class RunFolder:
         folder: Path | None = None,
     ) -> None:
         target = folder or self.path
-        write_text(target / "metrics.csv", rows_to_csv(metrics, metric_columns))
-        write_text(target / "episodes.csv", rows_to_csv(episodes, episode_columns))
+        atomic.write_text(target / "metrics.csv", rows_to_csv(metrics, metric_columns))
+        atomic.write_text(target / "episodes.csv", rows_to_csv(episodes, episode_columns))
 
     def save_checkpoint(
         self, ckpt: Checkpoint, metric_columns: list[str], episode_columns: list[str], name: str | None = None
@@ -176,23 +349,28 @@ class RunFolder:
         final = self.checkpoints / name if name != "final" else self.path / "final"
         staging = final.parent / f".{final.name}.staging"
         shutil.rmtree(staging, ignore_errors=True)
-        staging.mkdir(parents=True)
-        blob = arrays_to_npz(ckpt.arrays)
-        write_bytes(staging / "state.npz", blob)
-        self.write_tables(ckpt.metrics, metric_columns, ckpt.episode_rows, episode_columns, staging)
-        meta = {
-            **ckpt.meta,
-            "format": FORMAT,
-            "steps": ckpt.steps,
-            "episodes": ckpt.episodes,
-            "sha256": hashlib.sha256(blob).hexdigest(),
-            "tables_sha256": {n: _sha(staging / n) for n in ("metrics.csv", "episodes.csv")},
-        }
-        write_text(staging / "meta.json", json.dumps(meta, indent=2))
-        if final.exists():
-            shutil.rmtree(final)
-        os.rename(staging, final)
-        fsync_dir(final.parent)
+        try:
+            staging.mkdir(parents=True)
+            blob = arrays_to_npz(ckpt.arrays)
+            atomic.write_bytes(staging / "state.npz", blob)
+            self.write_tables(ckpt.metrics, metric_columns, ckpt.episode_rows, episode_columns, staging)
+            meta = {
+                **ckpt.meta,
+                "format": FORMAT,
+                "steps": ckpt.steps,
+                "episodes": ckpt.episodes,
+                "profile_sha256": self.info()["profile_sha256"],
+                "sha256": hashlib.sha256(blob).hexdigest(),
+                "tables_sha256": {n: _sha(staging / n) for n in ("metrics.csv", "episodes.csv")},
+            }
+            atomic.write_text(staging / "meta.json", json.dumps(_with_sha(meta, "meta_sha256"), indent=2))
+            if final.exists():
+                shutil.rmtree(final)
+            os.rename(staging, final)
+            atomic.fsync_dir(final.parent)
+        except BaseException:
+            shutil.rmtree(staging, ignore_errors=True)  # gives back the space a full disk needs
+            raise
         if name != "final":
             for old in sorted(p for p in self.checkpoints.iterdir() if not p.name.startswith("."))[:-KEEP_CHECKPOINTS]:
                 shutil.rmtree(old, ignore_errors=True)
@@ -205,10 +383,26 @@ class RunFolder:
             (p for p in self.checkpoints.iterdir() if p.is_dir() and not p.name.startswith(".")), reverse=True
         )
 
+    def last_checkpoint_steps(self) -> int | None:
+        folders = [p for p in self.checkpoint_folders() if p.name.isdigit()]
+        return int(folders[0].name) if folders else None
+
     def latest_checkpoint(self) -> Checkpoint | None:
         """The newest checkpoint; a damaged newest one is an error, never silently skipped."""
         folders = self.checkpoint_folders()
-        return load_checkpoint(folders[0]) if folders else None
+        if not folders:
+            return None
+        try:
+            ckpt = load_checkpoint(folders[0])
+        except RunError as exc:
+            older = f"the checkpoint at step {int(folders[1].name)}" if len(folders) > 1 else "step 0"
+            raise RunError(f"{exc}; move that folder out of the run to resume from {older}") from None
+        if ckpt.meta.get("profile_sha256") != self.info()["profile_sha256"]:
+            raise RunError(
+                f"checkpoint '{folders[0]}' was written under another profile.toml than the one of its run;"
+                " it does not belong to this run"
+            )
+        return ckpt
 
 
 def _sha(path: Path) -> str:
@@ -216,7 +410,7 @@ def _sha(path: Path) -> str:
 
 
 def load_checkpoint(folder: Path) -> Checkpoint:
-    """Read and verify a checkpoint folder (checksums of the arrays and tables)."""
+    """Read and verify a checkpoint folder (checksums of its metadata, arrays and tables)."""
     try:
         meta = json.loads((folder / "meta.json").read_text(encoding="utf-8"))
         blob = (folder / "state.npz").read_bytes()
@@ -226,6 +420,8 @@ def load_checkpoint(folder: Path) -> Checkpoint:
         raise RunError(f"checkpoint '{folder}': unreadable meta.json ({exc})") from exc
     if not isinstance(meta, dict) or meta.get("format") != FORMAT:
         raise RunError(f"checkpoint '{folder}': unknown format; it was written by another version of mpmlctl")
+    if not _sha_matches(meta, "meta_sha256"):
+        raise RunError(f"checkpoint '{folder}': meta.json was changed or damaged (checksum mismatch)")
     if hashlib.sha256(blob).hexdigest() != meta.get("sha256"):
         raise RunError(f"checkpoint '{folder}': state.npz is corrupted or truncated (checksum mismatch)")
     for name, digest in meta.get("tables_sha256", {}).items():

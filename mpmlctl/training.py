@@ -18,9 +18,10 @@ import numpy as np
 
 from mpmlctl.contracts import State
 from mpmlctl.episode import EpisodeResult, Loop
-from mpmlctl.errors import ConfigError, RunError
+from mpmlctl.errors import ConfigError, MpmlError, PluginError, RunError
 from mpmlctl.leo.dynamics import one_step
-from mpmlctl.profiles import Profile
+from mpmlctl.profiles import PluginSection, Profile
+from mpmlctl.registry import KIND, Group
 from mpmlctl.runs import Checkpoint, RunFolder
 from mpmlctl.task import SquatTask
 
@@ -57,17 +58,42 @@ EPISODE_COLUMNS = [
 ]
 
 
+MAX_STEPS = 10**10
+"""10^4 times a run of the paper (months of computing at any speed this tool reaches): more is a typo."""
+
+
+def check_steps(steps: int, where: str) -> int:
+    if steps > MAX_STEPS:
+        raise ConfigError(f"{where}: {steps} steps is beyond the bound of 10^10 ({MAX_STEPS:,}); give fewer steps")
+    return steps
+
+
+def _start(section: PluginSection, group: Group) -> Any:
+    """Construct a plugin; whatever its constructor raises becomes one line naming the plugin."""
+    try:
+        return section.build(group)
+    except MpmlError:
+        raise
+    except Exception as exc:  # a third-party constructor may raise anything
+        raise PluginError(
+            f"{KIND[group]} plugin '{section.plugin}' failed to start: {type(exc).__name__}: {exc}"
+        ) from exc
+
+
 def build_loop(profile: Profile) -> Loop:
     """Instantiate the profile's plugins around the squatting task and the idealized one-step model."""
-    plant = profile.plant.build("plants")
-    controller = profile.controller.build("controllers") if profile.controller else None
-    learner = profile.learner.build("learners") if profile.learner else None
-    if learner is not None and learner.needs_controller and controller is None:
+    plant = _start(profile.plant, "plants")
+    try:
+        controller = _start(profile.controller, "controllers") if profile.controller else None
+        learner = _start(profile.learner, "learners") if profile.learner else None
+        if learner is not None and learner.needs_controller and controller is None:
+            raise ConfigError(
+                f"{profile.source}: learner '{profile.learner.plugin if profile.learner else ''}' needs a nominal"
+                ' controller; add a [controller] section, for example plugin = "nmpc"'
+            )
+    except BaseException:
         plant.close()
-        raise ConfigError(
-            f"{profile.source}: learner '{profile.learner.plugin if profile.learner else ''}' needs a nominal"
-            ' controller; add a [controller] section, for example plugin = "nmpc"'
-        )
+        raise
     return Loop(
         plant=plant, task=SquatTask(profile.task), predict=one_step(None), controller=controller, learner=learner
     )

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import shutil
 from pathlib import Path
 
 import typer
@@ -10,26 +9,63 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TaskProgressC
 from rich.table import Table
 
 from mpmlctl.cli.app import SET_OPTION, app, command, console
-from mpmlctl.errors import ConfigError, MpmlError
+from mpmlctl.episode import Loop
+from mpmlctl.errors import ConfigError, MpmlError, RunError
 from mpmlctl.profiles import Profile, load_profile
-from mpmlctl.runs import RunFolder, check_writable, command_line, default_run_path, package_versions, write_progress
+from mpmlctl.runs import (
+    RunFolder,
+    check_writable,
+    command_line,
+    default_run_path,
+    disk_full,
+    package_versions,
+    write_progress,
+)
 from mpmlctl.training import Progress as TrainProgress
-from mpmlctl.training import Trainer, build_loop, summarize_test
+from mpmlctl.training import Trainer, build_loop, check_steps, summarize_test
 
 
 def _resume_target(
-    resume: Path, profile_name: str | None, overrides: list[str]
-) -> tuple[RunFolder, Profile, dict[str, object]]:
-    run = RunFolder(resume)
+    run: RunFolder, profile_name: str | None, overrides: list[str], steps: int | None
+) -> tuple[Profile, int, int]:
+    """The resolved profile, seed and total steps of a run being resumed (a new ``--steps`` is recorded)."""
     info = run.info()
     if profile_name is not None and Path(profile_name).stem != info["profile"]:
         raise ConfigError(
-            f"--resume {resume}: that run is of profile '{info['profile']}', not '{profile_name}';"
+            f"--resume {run.path}: that run is of profile '{info['profile']}', not '{profile_name}';"
             " drop --profile or resume a run of that profile"
         )
     if overrides:
         raise ConfigError("--set cannot change a run being resumed; start a new run instead")
-    return run, run.profile(), info
+    resolved = run.profile()
+    total = check_steps(steps, "--steps") if steps is not None else int(info.get("steps", resolved.training.steps))
+    if total != info.get("steps"):
+        run.update_info(steps=total)
+    return resolved, int(info["seed"]), total
+
+
+def _new_target(profile: str | None, overrides: list[str], dry_run: bool, steps: int | None) -> tuple[Profile, int]:
+    if profile is None:
+        raise ConfigError("train needs --profile NAME (see 'mpmlctl profiles') or --resume RUN")
+    resolved = load_profile(profile, overrides)
+    if dry_run:
+        if "dry_run" not in type(resolved.plant.config).model_fields:
+            raise ConfigError(
+                f"--dry-run is for hardware plants (plugin dynamixel); profile '{resolved.name}' uses"
+                f" '{resolved.plant.plugin}', which never moves a motor anyway"
+            )
+        resolved = load_profile(profile, [*overrides, "plant.dry_run=true"])
+    if resolved.learner is None:
+        raise ConfigError(f"profile '{resolved.name}' has no [learner] section; nothing to train (try 'mpmlctl eval')")
+    if steps is not None:
+        return resolved, check_steps(steps, "--steps")
+    return resolved, check_steps(resolved.training.steps, f"{resolved.source}: training.steps")
+
+
+LEGEND = (
+    "L, E: NMPC cost and model-plant mismatch until the first setpoint is reached, L^u/E^u from the sitting start"
+    " to the upper setpoint, L^l/E^l from standing to the lower one; the progress line's squats: mean of the pair"
+)
 
 
 def _progress_bar() -> Progress:
@@ -50,7 +86,7 @@ def _test_text(rows: list[dict[str, object]]) -> str:
     summary = summarize_test(rows)
     if not summary:
         return "-"
-    return f"{summary['squats']:.1f} squats, L^u {summary['L_u']:.3g}, L^l {summary['L_l']:.3g}"
+    return f"{summary['squats']:.1f} squats (mean of pair), L^u {summary['L_u']:.3g}, L^l {summary['L_l']:.3g}"
 
 
 @app.command("train")
@@ -71,57 +107,52 @@ def train_command(
     """Train PROFILE's learner on its plant, with greedy test episodes and checkpoints."""
     if resume is not None and dry_run:
         raise ConfigError("--dry-run starts a new run; it cannot be combined with --resume")
-    if resume is not None:
-        run, resolved, info = _resume_target(resume, profile, overrides)
-        seed = int(info["seed"])  # type: ignore[call-overload]
-        total = steps or int(info["steps"])  # type: ignore[call-overload]
-    else:
-        if profile is None:
-            raise ConfigError("train needs --profile NAME (see 'mpmlctl profiles') or --resume RUN")
-        resolved = load_profile(profile, overrides)
-        if dry_run:
-            if "dry_run" not in type(resolved.plant.config).model_fields:
-                raise ConfigError(
-                    f"--dry-run is for hardware plants (plugin dynamixel); profile '{resolved.name}' uses"
-                    f" '{resolved.plant.plugin}', which never moves a motor anyway"
-                )
-            resolved = load_profile(profile, [*overrides, "plant.dry_run=true"])
-        if resolved.learner is None:
-            raise ConfigError(
-                f"profile '{resolved.name}' has no [learner] section; nothing to train (try 'mpmlctl eval')"
-            )
-        total = steps or resolved.training.steps
-        check_writable(run_dir.parent if run_dir is not None else out)
-    loop = build_loop(resolved)
-    created = False
+    run: RunFolder | None = None
+    loop: Loop | None = None
     try:
-        if resume is None:
+        if resume is not None:
+            run = RunFolder.open_for_training(resume)  # locked until this process ends
+            resolved, seed, total = _resume_target(run, profile, overrides, steps)
+        else:
+            resolved, total = _new_target(profile, overrides, dry_run, steps)
+            check_writable(run_dir.parent if run_dir is not None else out)
+        loop = build_loop(resolved)
+        if run is None:
             info = {
                 "profile": resolved.name,
                 "seed": seed,
                 "steps": total,
+                "dry_run": dry_run,
                 "command": command_line(),
                 "versions": package_versions(),
                 "status": "running",
             }
             path = run_dir if run_dir is not None else default_run_path(out, resolved.name, seed)
             run = RunFolder.create(path, resolved.to_toml(), info)
-            created = True
         trainer = Trainer(resolved, loop, run, seed, total)
-        latest = run.latest_checkpoint() if resume is not None else None
-        if latest is not None:
-            trainer.restore(latest)
-            console.print(f"resuming {run.path} at step {trainer.steps}")
-        _train(trainer, run, progress_file)
-    except BaseException as exc:
-        if created and not run.checkpoint_folders():
-            shutil.rmtree(run.path, ignore_errors=True)  # nothing worth resuming: leave no half-made folder
-        elif isinstance(exc, MpmlError):
-            run.update_info(status="stopped", error=str(exc))
-            raise type(exc)(f"{exc}; the run is kept, resume with: mpmlctl train --resume {run.path}") from exc
-        raise
+        if resume is not None:
+            latest = run.latest_checkpoint()
+            if latest is not None:
+                trainer.restore(latest)
+                console.print(f"resuming {run.path} at step {trainer.steps}")
+            run.update_info(status="running")
+        try:
+            _train(trainer, run, progress_file)
+        except BaseException as exc:
+            if isinstance(exc, MpmlError) or disk_full(exc):
+                raise run.stopped(exc, fresh=resume is None) from exc
+            if resume is None and not run.holds_results():
+                run.discard()  # nothing worth resuming: leave no half-made folder
+            raise
+    except OSError as exc:
+        if not disk_full(exc):
+            raise
+        raise RunError(f"no space left on device (writing '{exc.filename}'); free space and try again") from exc
     finally:
-        loop.plant.close()
+        if loop is not None:
+            loop.plant.close()
+        if run is not None:
+            run.unlock()
 
 
 def _train(trainer: Trainer, run: RunFolder, progress_file: Path | None) -> None:
@@ -187,4 +218,5 @@ def _print_summary(trainer: Trainer, run: RunFolder) -> None:
             f"{float(row['rmse']):.3g}",
         )
     console.print(table)
+    console.print(LEGEND, markup=False, highlight=False)
     console.print(f"run folder: {run.path}")
