@@ -95,9 +95,8 @@ def kill(proc: subprocess.Popen[str]) -> None:
 
 
 def refused_while_held(run: Path, holder: subprocess.Popen[str], *extra: str) -> None:
-    second = subprocess.run(
-        [sys.executable, "-m", "mpmlctl", "train", "--resume", str(run), *extra], capture_output=True, text=True
-    )
+    cmd = [sys.executable, "-m", "mpmlctl", "train", "--resume", str(run), *extra]
+    second = subprocess.run(cmd, capture_output=True, text=True, timeout=120)  # without a lock: trains for minutes
     assert holder.poll() is None, "the holder ended before the second writer asked"
     assert second.returncode == 2, second.stderr
     (line,) = second.stderr.strip().splitlines()
@@ -275,7 +274,8 @@ def test_a_disk_that_stays_full_still_gives_one_line_and_keeps_the_run(
     runner: CliRunner, fast_profile: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     fill_disk(monkeypatch, checkpoint_state, 3, stays_full=True)
-    line = one_line_error(runner.invoke(app, ["train", "--profile", str(fast_profile), "--out", str(tmp_path)]))
+    args = ["train", "--profile", str(fast_profile), "--steps", str(STEPS), "--out", str(tmp_path)]
+    line = one_line_error(runner.invoke(app, args))
     (run,) = (tmp_path / "fast").iterdir()
     assert "its status could not be recorded" in line and "free space, then resume with" in line
     assert RunFolder(run).latest_checkpoint() is not None
@@ -285,7 +285,8 @@ def test_a_full_disk_while_creating_the_run_leaves_nothing(
     runner: CliRunner, fast_profile: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     fill_disk(monkeypatch, lambda path: path.name == "run.json", 1, stays_full=True)
-    line = one_line_error(runner.invoke(app, ["train", "--profile", str(fast_profile), "--out", str(tmp_path / "o")]))
+    args = ["train", "--profile", str(fast_profile), "--steps", str(STEPS), "--out", str(tmp_path / "o")]
+    line = one_line_error(runner.invoke(app, args))
     assert "no space left on device" in line and "resume" not in line
     assert not (tmp_path / "o").exists()
 

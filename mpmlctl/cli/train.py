@@ -136,14 +136,7 @@ def train_command(
                 trainer.restore(latest)
                 console.print(f"resuming {run.path} at step {trainer.steps}")
             run.update_info(status="running")
-        try:
-            _train(trainer, run, progress_file)
-        except BaseException as exc:
-            if isinstance(exc, MpmlError) or disk_full(exc):
-                raise run.stopped(exc, fresh=resume is None) from exc
-            if resume is None and not run.holds_results():
-                run.discard()  # nothing worth resuming: leave no half-made folder
-            raise
+        _train_recorded(trainer, run, progress_file, fresh=resume is None)
     except OSError as exc:
         if not disk_full(exc):
             raise
@@ -153,6 +146,18 @@ def train_command(
             loop.plant.close()
         if run is not None:
             run.unlock()
+
+
+def _train_recorded(trainer: Trainer, run: RunFolder, progress_file: Path | None, *, fresh: bool) -> None:
+    """Train; a stop mid-run is recorded in the run and told with what can be done next."""
+    try:
+        _train(trainer, run, progress_file)
+    except BaseException as exc:
+        if isinstance(exc, MpmlError) or disk_full(exc):
+            raise run.stopped(exc, fresh=fresh) from exc
+        if fresh and not run.holds_results():
+            run.discard()  # nothing worth resuming: leave no half-made folder
+        raise
 
 
 def _train(trainer: Trainer, run: RunFolder, progress_file: Path | None) -> None:

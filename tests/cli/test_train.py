@@ -12,25 +12,17 @@ from typing import Any
 
 import pytest
 from mpmlctl_plugins.plants.ideal import IdealPlant, IdealPlantConfig
+from test_info import fails_with
 from typer.testing import CliRunner
 
 from mpmlctl import registry
 from mpmlctl.cli import app
+from mpmlctl.cli import train as train_module
 from mpmlctl.cli.train import LEGEND
 from mpmlctl.errors import HardwareError
 
 WriteProfile = Callable[[str, str], Path]
 FAKE_MODULE = "mpmlctl_test_train_plants"
-
-
-def fails_with(runner: CliRunner, args: list[str], *fragments: str) -> str:
-    result = runner.invoke(app, args)
-    assert result.exit_code == 2, (result.exit_code, result.output)
-    lines = result.stderr.strip().splitlines()
-    assert len(lines) == 1 and "Traceback" not in result.output, result.output
-    for fragment in fragments:
-        assert fragment in lines[0], lines[0]
-    return lines[0]
 
 
 class HardwareLikeConfig(IdealPlantConfig):
@@ -74,8 +66,17 @@ def profile_on(write_profile: WriteProfile, fast_learner_toml: str, plant: str) 
 
 
 def test_steps_beyond_the_bound_are_refused(
-    runner: CliRunner, fast_profile: Path, write_profile: WriteProfile, fast_learner_toml: str, tmp_path: Path
+    runner: CliRunner,
+    fast_profile: Path,
+    write_profile: WriteProfile,
+    fast_learner_toml: str,
+    tmp_path: Path,
+    monkeypatch: pytest.MonkeyPatch,
 ) -> None:
+    def never(profile: object) -> None:
+        raise AssertionError("a run of that many steps was started")
+
+    monkeypatch.setattr(train_module, "build_loop", never)
     out = tmp_path / "runs"
     fails_with(
         runner,
@@ -123,7 +124,7 @@ def test_a_plant_that_cannot_start_leaves_nothing_behind(
     fragment: str,
 ) -> None:
     profile = profile_on(write_profile, fast_learner_toml, plant)
-    result = runner.invoke(app, ["train", "--profile", str(profile), "--out", str(tmp_path / "runs")])
+    result = runner.invoke(app, ["train", "--profile", str(profile), "--steps", "60", "--out", str(tmp_path / "runs")])
     assert result.exit_code == code, result.output
     lines = result.stderr.strip().splitlines()
     assert len(lines) == 1 and fragment in lines[0], result.stderr
