@@ -130,6 +130,8 @@ def test_a_resumed_run_is_locked(runner: CliRunner, fast_profile: Path, tmp_path
 
 def test_resuming_with_other_steps_records_them(runner: CliRunner, fast_profile: Path, tmp_path: Path) -> None:
     run = train(runner, fast_profile, tmp_path / "runs")
+    line = one_line_error(runner.invoke(app, ["train", "--resume", str(run), "--steps", str(STEPS - 60)]))
+    assert f"the run is at step {STEPS} already" in line
     assert runner.invoke(app, ["train", "--resume", str(run), "--steps", str(STEPS + 60)]).exit_code == 0
     assert json.loads((run / "run.json").read_text())["steps"] == load_checkpoint(run / "final").steps == STEPS + 60
 

@@ -28,7 +28,7 @@ from mpmlctl.training import Trainer, build_loop, check_steps, summarize_test
 def _resume_target(
     run: RunFolder, profile_name: str | None, overrides: list[str], steps: int | None
 ) -> tuple[Profile, int, int]:
-    """The resolved profile, seed and total steps of a run being resumed (a new ``--steps`` is recorded)."""
+    """The resolved profile, seed and total steps of a run being resumed."""
     info = run.info()
     if profile_name is not None and Path(profile_name).stem != info["profile"]:
         raise ConfigError(
@@ -39,8 +39,6 @@ def _resume_target(
         raise ConfigError("--set cannot change a run being resumed; start a new run instead")
     resolved = run.profile()
     total = check_steps(steps, "--steps") if steps is not None else int(info.get("steps", resolved.training.steps))
-    if total != info.get("steps"):
-        run.update_info(steps=total)
     return resolved, int(info["seed"]), total
 
 
@@ -134,8 +132,12 @@ def train_command(
             latest = run.latest_checkpoint()
             if latest is not None:
                 trainer.restore(latest)
+                if total < trainer.steps:
+                    raise ConfigError(
+                        f"--steps {total}: the run is at step {trainer.steps} already; give more steps, or none"
+                    )
                 console.print(f"resuming {run.path} at step {trainer.steps}")
-            run.update_info(status="running")
+            run.update_info(status="running", steps=total)
         _train_recorded(trainer, run, progress_file, fresh=resume is None)
     except OSError as exc:
         if not disk_full(exc):
