@@ -61,6 +61,16 @@ EPISODE_COLUMNS = [
 ]
 
 
+MAX_STEPS = 10**10
+"""10^4 times a run of the paper (months of computing at any speed this tool reaches): more is a typo."""
+
+
+def check_steps(steps: int, where: str) -> int:
+    if steps > MAX_STEPS:
+        raise ConfigError(f"{where}: {steps} steps is beyond the bound of 10^10 ({MAX_STEPS:,}); give fewer steps")
+    return steps
+
+
 def build_loop(profile: Profile) -> Loop:
     """Instantiate the profile's plugins around the squatting task and the idealized one-step model."""
     plant = profile.plant.build("plants")

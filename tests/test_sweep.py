@@ -319,6 +319,11 @@ def test_bad_sweep_arguments_are_refused(tmp_path: Path, base: Path, runner: Cli
     assert grid.exit_code == 2 and "expected section.key=v1,v2" in grid.stderr
 
 
+def test_steps_beyond_the_bound_are_refused_before_anything_is_written(tmp_path: Path, base: Path) -> None:
+    result = CliRunner().invoke(app, ["sweep", "-p", str(base), "--steps", str(10**11), "--out", str(tmp_path / "s")])
+    assert result.exit_code == 2 and "10^10" in result.stderr and not (tmp_path / "s").exists()
+
+
 def test_a_real_robot_sweep_runs_one_cell_at_a_time(tmp_path: Path, runner: CliRunner) -> None:
     result = runner.invoke(app, ["sweep", "-p", "real-leo", "--sigma", "0.01", "--jobs", "2", "--out", str(tmp_path)])
     assert result.exit_code == 2 and "drives a real robot" in result.stderr

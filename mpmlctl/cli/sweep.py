@@ -16,6 +16,7 @@ from mpmlctl.errors import ConfigError
 from mpmlctl.profiles import load_profile
 from mpmlctl.registry import load_plugin
 from mpmlctl.sweep import SIGMA_KEY, Counts, Sweep, parse_grid, run_local
+from mpmlctl.training import check_steps
 
 
 def _csv(text: str | None) -> list[str]:
@@ -125,7 +126,8 @@ def sweep_command(
         from mpmlctl.sweep_ray import import_ray, run_ray
 
         import_ray()
-    sweep = Sweep(out or Path("sweeps") / base.name, base, axes, seeds, steps or base.training.steps, tuple(overrides))
+    cell_steps = check_steps(steps, "--steps") if steps is not None else base.training.steps
+    sweep = Sweep(out or Path("sweeps") / base.name, base, axes, seeds, cell_steps, tuple(overrides))
     sweep.prepare()
     total = len(sweep.cells) * sweep.steps
     with Progress(

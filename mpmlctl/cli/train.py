@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import contextlib
 import json
-import shutil
 from collections.abc import Callable
 from dataclasses import dataclass
 from datetime import UTC, datetime
@@ -20,7 +19,7 @@ from rich.table import Table
 
 from mpmlctl.cli.app import SET_OPTION, app, command, console, interrupt_exit_code
 from mpmlctl.episode import Loop
-from mpmlctl.errors import ConfigError, MpmlError
+from mpmlctl.errors import ConfigError, MpmlError, RunError
 from mpmlctl.profiles import Profile, load_profile
 from mpmlctl.registry import plugin_versions
 from mpmlctl.runs import (
@@ -29,12 +28,17 @@ from mpmlctl.runs import (
     check_writable,
     command_line,
     default_run_path,
+    disk_full,
     package_versions,
     write_progress,
 )
 from mpmlctl.training import Progress as TrainProgress
-from mpmlctl.training import Trainer, build_loop, summarize_test, train_together
+from mpmlctl.training import Trainer, build_loop, check_steps, summarize_test, train_together
 
+LEGEND = (
+    "L, E: NMPC cost and model-plant mismatch until the first setpoint is reached, L^u/E^u from the sitting start"
+    " to the upper setpoint, L^l/E^l from standing to the lower one; the progress line's squats: mean of the pair"
+)
 MAX_SEEDS = 256
 """More runs than this in one process is a sweep, not a batch."""
 
@@ -68,7 +72,9 @@ class Target:
     path: Path | None = None
     progress: Path | None = None
     """Where to write the steps done (for a sweep's display)."""
+    dry_run: bool = False
     created: bool = False
+    """Made by this process (a resumed run is never removed)."""
 
 
 def _cell_targets(cells: Path) -> list[Target]:
@@ -86,7 +92,8 @@ def _cell_targets(cells: Path) -> list[Target]:
                 target.progress = progress
             else:
                 profile = load_profile(str(entry["profile"]))
-                target = Target(profile, int(entry["seed"]), int(entry["steps"]), path=run_dir, progress=progress)
+                steps = check_steps(int(entry["steps"]), f"--cells {cells}: steps")
+                target = Target(profile, int(entry["seed"]), steps, path=run_dir, progress=progress)
             targets.append(target)
     except (OSError, ValueError, KeyError, TypeError) as exc:
         raise ConfigError(f"--cells {cells}: not a list of sweep cells ({type(exc).__name__}: {exc})") from exc
@@ -96,19 +103,31 @@ def _cell_targets(cells: Path) -> list[Target]:
 def _resume_targets(
     resume: list[Path], profile_name: str | None, overrides: list[str], steps: int | None
 ) -> list[Target]:
+    """The runs to resume, each locked until this process ends (a second writer is refused)."""
     if overrides:
         raise ConfigError("--set cannot change a run being resumed; start a new run instead")
-    targets = []
-    for path in resume:
-        run = RunFolder(path)
-        info = run.info()
-        if profile_name is not None and Path(profile_name).stem != info["profile"]:
-            raise ConfigError(
-                f"--resume {path}: that run is of profile '{info['profile']}', not '{profile_name}';"
-                " drop --profile or resume a run of that profile"
+    targets: list[Target] = []
+    try:
+        for path in resume:
+            run = RunFolder.open_for_training(path)
+            targets.append(Target(run.profile(), 0, 0, run))
+            info = run.info()
+            if profile_name is not None and Path(profile_name).stem != info["profile"]:
+                raise ConfigError(
+                    f"--resume {path}: that run is of profile '{info['profile']}', not '{profile_name}';"
+                    " drop --profile or resume a run of that profile"
+                )
+            targets[-1].seed = int(info["seed"])
+            targets[-1].total = (
+                check_steps(steps, "--steps")
+                if steps is not None
+                else int(info.get("steps", targets[-1].profile.training.steps))
             )
-        total = steps or int(info["steps"])
-        targets.append(Target(run.profile(), int(info["seed"]), total, run))
+    except BaseException:
+        for target in targets:
+            if target.run is not None:
+                target.run.unlock()
+        raise
     return targets
 
 
@@ -125,7 +144,12 @@ def _new_targets(
         resolved = load_profile(profile, [*overrides, "plant.dry_run=true"])
     if resolved.learner is None:
         raise ConfigError(f"profile '{resolved.name}' has no [learner] section; nothing to train (try 'mpmlctl eval')")
-    return [Target(resolved, seed, steps or resolved.training.steps) for seed in seeds]
+    total = (
+        check_steps(steps, "--steps")
+        if steps is not None
+        else check_steps(resolved.training.steps, f"{resolved.source}: training.steps")
+    )
+    return [Target(resolved, seed, total, dry_run=dry_run) for seed in seeds]
 
 
 def _progress_bar() -> Progress:
@@ -146,7 +170,7 @@ def _test_text(rows: list[dict[str, object]]) -> str:
     summary = summarize_test(rows)
     if not summary:
         return "-"
-    return f"{summary['squats']:.1f} squats, L^u {summary['L_u']:.3g}, L^l {summary['L_l']:.3g}"
+    return f"{summary['squats']:.1f} squats (mean of pair), L^u {summary['L_u']:.3g}, L^l {summary['L_l']:.3g}"
 
 
 @app.command("train")
@@ -192,20 +216,34 @@ def train_command(
         targets[0].progress = progress_file
     loops: list[Loop] = []
     try:
-        for target in targets:
-            loops.append(build_loop(target.profile))
-        if len(loops) > 1 and any(loop.plant.realtime for loop in loops):
-            raise ConfigError("a batch cannot drive a real robot: train one run at a time on hardware")
-        trainers = _start(targets, loops, out)
-        results = _train(trainers, [target.progress for target in targets])
-    except BaseException as exc:
-        reported = [_stopped(target, exc) for target in targets]
-        if len(targets) == 1 and reported[0] is not None:
-            raise reported[0] from exc
-        raise
+        try:
+            for target in targets:
+                loops.append(build_loop(target.profile))
+            if len(loops) > 1 and any(loop.plant.realtime for loop in loops):
+                raise ConfigError("a batch cannot drive a real robot: train one run at a time on hardware")
+            trainers = _start(targets, loops, out)
+        except BaseException:
+            for target in targets:  # refused before training: a run made for it holds nothing
+                if target.created and target.run is not None and not target.run.holds_results():
+                    target.run.discard()
+            raise
+        try:
+            results = _train(trainers, [target.progress for target in targets])
+        except BaseException as exc:
+            reported = [_stopped(target, exc) for target in targets]
+            if len(targets) == 1 and reported[0] is not None:
+                raise reported[0] from exc
+            raise
+    except OSError as exc:
+        if not disk_full(exc):
+            raise
+        raise RunError(f"no space left on device (writing '{exc.filename}'); free space and try again") from exc
     finally:
         for loop in loops:
             loop.plant.close()
+        for target in targets:
+            if target.run is not None:
+                target.run.unlock()
     _report(trainers, targets, results)
 
 
@@ -220,6 +258,7 @@ def _start(targets: list[Target], loops: list[Loop], out: Path) -> list[Trainer]
                 "seed": target.seed,
                 "steps": target.total,
                 "command": command_line(),
+                "dry_run": target.dry_run,
                 "versions": package_versions(),
                 "plugins": plugin_versions(target.profile),
                 "status": "running",
@@ -228,10 +267,17 @@ def _start(targets: list[Target], loops: list[Loop], out: Path) -> list[Trainer]
             target.run = RunFolder.create(path, target.profile.to_toml(), info)
             target.created = True
         trainer = Trainer(target.profile, loop, target.run, target.seed, target.total)
-        latest = None if target.created else target.run.latest_checkpoint()
-        if latest is not None:
-            trainer.restore(latest)
-            console.print(f"resuming {target.run.path} at step {trainer.steps}")
+        if not target.created:
+            latest = target.run.latest_checkpoint()
+            if latest is not None:
+                trainer.restore(latest)
+                if target.total < trainer.steps:
+                    raise ConfigError(
+                        f"--steps {target.total}: the run is at step {trainer.steps} already ({target.run.path});"
+                        " give more steps, or none"
+                    )
+                console.print(f"resuming {target.run.path} at step {trainer.steps}")
+            target.run.update_info(status="running", steps=target.total)
         trainers.append(trainer)
     return trainers
 
@@ -241,16 +287,17 @@ def _resume_hint(trainers: list[Trainer]) -> str:
 
 
 def _stopped(target: Target, exc: BaseException) -> MpmlError | None:
-    """Record why a run stopped; a freshly made run with nothing in it is removed instead."""
+    """Record why a run stopped and return the error that says what to do next (None: nothing to add).
+
+    A run made by this process that holds nothing of value is removed instead.
+    """
     run = target.run
     if run is None:
         return None
-    if target.created and not run.checkpoint_folders():
-        shutil.rmtree(run.path, ignore_errors=True)  # nothing worth resuming: leave no half-made folder
-        return None
-    if isinstance(exc, MpmlError):
-        run.update_info(status="stopped", error=str(exc))
-        return type(exc)(f"{exc}; the run is kept, resume with: mpmlctl train --resume {run.path}")
+    if isinstance(exc, MpmlError) or disk_full(exc):
+        return run.stopped(exc, fresh=target.created)
+    if target.created and not run.holds_results():
+        run.discard()  # nothing worth resuming: leave no half-made folder
     return None
 
 
@@ -349,5 +396,6 @@ def _print_summary(finished: list[Trainer]) -> None:
                 f"{float(row['rmse']):.3g}",
             )
     console.print(table)
+    console.print(LEGEND, markup=False, highlight=False)
     for trainer in finished:
         console.print(f"run folder: {trainer.run.path}")
