@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import resource
 import subprocess
 import sys
@@ -10,10 +11,10 @@ import time
 from pathlib import Path
 
 from mpmlctl.bench import BenchContext, Figure, benchmark
-from mpmlctl.lockstep import run_alone
+from mpmlctl.lockstep import drive, run_alone
 from mpmlctl.profiles import Profile, load_profile
 from mpmlctl.runs import RunFolder
-from mpmlctl.training import Trainer, build_loop, train_together
+from mpmlctl.training import Trainer, build_loop
 
 PROFILE = "sim-mpml"
 BATCH = 10
@@ -56,36 +57,48 @@ def _cpu_seconds() -> float:
 
 
 def _batch_rate(ctx: BenchContext, name: str, runs: int = BATCH) -> Figure:
-    """Steps per CPU-second of ``runs`` seeds trained in lock step from scratch (median over repetitions).
+    """Learning steps per CPU-second of ``runs`` seeds stepped in lock step: as ``_single_rate``, a round
+    of learning episodes and a checkpoint write per run (median over rounds).
 
     Dividing by the process's CPU time, not the wall time, gives the rate per core whatever the number of
     cores the process used (BLAS threads included).
     """
     profile = load_profile(name)
-    steps = 300 if ctx.quick else 1500
     samples = []
-    for _ in range(ctx.repeats(7)):
-        with tempfile.TemporaryDirectory() as tmp:
-            trainers = [_trainer(profile, Path(tmp), seed, steps) for seed in range(runs)]
-            try:
+    with tempfile.TemporaryDirectory() as tmp:
+        trainers = [_trainer(profile, Path(tmp), seed, 10**9) for seed in range(runs)]
+        try:
+            for _ in range(ctx.repeats(10)):
                 start = _cpu_seconds()
-                results = train_together(trainers, [None] * runs)
-                samples.append((_cpu_seconds() - start) / (runs * steps))
-            finally:
+                results = drive([trainer.learning_episode() for trainer in trainers])
                 for trainer in trainers:
-                    trainer.loop.plant.close()
-        failed = [r for r in results if isinstance(r, Exception)]
-        if failed:
-            raise RuntimeError(f"bench: a run of the {name} batch failed: {failed[0]}")
+                    trainer.save(trainer.checkpoint())
+                steps = 0
+                for result in results:
+                    if isinstance(result, Exception):
+                        raise RuntimeError(f"bench: a run of the {name} batch failed: {result}")
+                    steps += result.steps
+                samples.append((_cpu_seconds() - start) / steps)
+        finally:
+            for trainer in trainers:
+                trainer.loop.plant.close()
     return Figure.rate(f"train.batch.{name}.steps_per_s_per_core", samples, per_call=1.0, unit="steps/s/core")
 
 
 def _peak_rss_mb(*args: str) -> float:
+    """Peak resident memory of one ``mpmlctl`` process, MB.
+
+    Started with posix_spawn, not fork: a forked child's high-water mark starts at this (large) process's
+    resident size and keeps it across exec.
+    """
     with tempfile.TemporaryDirectory() as tmp:
-        before = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
-        _mpmlctl(*args, "--out", tmp)
-        peak_kb = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
-    return max(peak_kb, before) / 1024.0
+        argv = [sys.executable, "-m", "mpmlctl", *args, "--out", tmp]
+        quiet = [(os.POSIX_SPAWN_OPEN, fd, os.devnull, os.O_WRONLY, 0) for fd in (1, 2)]
+        pid = os.posix_spawn(sys.executable, argv, os.environ, file_actions=quiet)
+        _, status, usage = os.wait4(pid, 0)
+        if os.waitstatus_to_exitcode(status) != 0:
+            raise RuntimeError(f"bench: 'mpmlctl {' '.join(args)}' exited with {os.waitstatus_to_exitcode(status)}")
+    return usage.ru_maxrss / 1024.0
 
 
 @benchmark("train")
