@@ -4,14 +4,13 @@ resumed, exported and evaluated from its exported file."""
 from __future__ import annotations
 
 import json
-import os
-import shutil
 import subprocess
 import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
+from example_install import install_example
 
 EXAMPLE = Path(__file__).resolve().parents[2] / "docs" / "examples" / "mpmlctl-example-learner"
 SHORT = ["--set", "task.episode_duration=0.6"]
@@ -20,16 +19,7 @@ SHORT = ["--set", "task.episode_duration=0.6"]
 
 @pytest.fixture(scope="module")
 def installed(tmp_path_factory: pytest.TempPathFactory) -> dict[str, str]:
-    source = shutil.copytree(EXAMPLE, tmp_path_factory.mktemp("source") / EXAMPLE.name)  # no build/ left in docs/
-    target = tmp_path_factory.mktemp("site")
-    subprocess.run(
-        [sys.executable, "-m", "pip", "install", "--quiet", "--no-deps", "--target", str(target), str(source)],
-        check=True,
-        capture_output=True,
-    )
-    env = dict(os.environ)
-    env["PYTHONPATH"] = os.pathsep.join([str(target), env.get("PYTHONPATH", "")])
-    return env
+    return install_example(EXAMPLE.name, tmp_path_factory)
 
 
 def mpmlctl(env: dict[str, str], *args: str) -> subprocess.CompletedProcess[str]:

@@ -3,13 +3,12 @@
 from __future__ import annotations
 
 import json
-import os
-import shutil
 import subprocess
 import sys
 from pathlib import Path
 
 import pytest
+from example_install import install_example
 
 EXAMPLE = Path(__file__).resolve().parents[2] / "docs" / "examples" / "mpmlctl-example-plugin"
 
@@ -25,17 +24,7 @@ def source_before() -> dict[str, bytes]:
 
 @pytest.fixture(scope="module")
 def installed(tmp_path_factory: pytest.TempPathFactory, source_before: dict[str, bytes]) -> dict[str, str]:
-    target = tmp_path_factory.mktemp("site")
-    source = tmp_path_factory.mktemp("build") / EXAMPLE.name  # pip builds in the source tree: build a copy
-    shutil.copytree(EXAMPLE, source)
-    subprocess.run(
-        [sys.executable, "-m", "pip", "install", "--quiet", "--no-deps", "--target", str(target), str(source)],
-        check=True,
-        capture_output=True,
-    )
-    env = dict(os.environ)
-    env["PYTHONPATH"] = os.pathsep.join([str(target), env.get("PYTHONPATH", "")])
-    return env
+    return install_example(EXAMPLE.name, tmp_path_factory)
 
 
 def mpmlctl(env: dict[str, str], *args: str) -> subprocess.CompletedProcess[str]:
