@@ -73,7 +73,8 @@ def draw_figure(points: list[GridPoint]) -> Figure:
     fig, axes = plt.subplots(2, 1, figsize=(8, 6), sharex=True, layout="constrained")
     learners = sorted({p.learner for p in points})
     for i, learner in enumerate(learners):
-        mine = sorted((p for p in points if p.learner == learner and not math.isnan(p.sigma)), key=lambda p: p.sigma)
+        shown = (p for p in points if p.learner == learner and p.seeds_done and not math.isnan(p.sigma))
+        mine = sorted(shown, key=lambda p: p.sigma)  # a point without a finished seed has nothing to show
         if not mine:
             continue
         sigma = np.array([p.sigma for p in mine])

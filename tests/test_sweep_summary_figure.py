@@ -59,3 +59,9 @@ def test_the_legend_covers_no_data(drawn: list[Figure]) -> None:
     for ax in fig.axes:
         assert ax.get_legend() is None
         assert not legend.get_window_extent(renderer).overlaps(ax.get_window_extent(renderer))
+
+
+def test_a_grid_point_without_a_finished_seed_is_left_out(drawn: list[Figure]) -> None:
+    fig = draw([point("cal", 0.005, [1.0]), point("cal", 0.1, [])], drawn)
+    (line, *_) = fig.axes[0].lines
+    assert list(line.get_xdata()) == [0.005]
