@@ -9,9 +9,9 @@ import numpy as np
 import pybullet as pb
 import pytest
 from mpmlctl_plugins.plants.bullet import BulletPlant, BulletPlantConfig
+from mpmlctl_plugins.plants.bullet_motors import motor_function
 
 from mpmlctl.leo import dynamics, params
-from mpmlctl.leo.actuation import ScalarMotors
 from mpmlctl.leo.friction import AnyFriction, CoulombFriction, NoFriction, ThermalFriction
 
 FRICTIONS: list[AnyFriction] = [NoFriction(), CoulombFriction(), ThermalFriction()]
@@ -37,13 +37,12 @@ def _random_states(rng: np.random.Generator, n: int) -> Iterator[tuple[np.ndarra
 def test_accelerations_match_pybullet(bullet: BulletPlant, friction: AnyFriction) -> None:
     """qdd = M^-1 (tau - h) from PyBullet's M and inverse dynamics, tau from the plant's motor code."""
     rhs = dynamics.leo_rhs(friction)
-    motors = ScalarMotors(friction)
+    motor = motor_function(friction)
     rng = np.random.default_rng(11)
     worst = 0.0
     for q, qdot, u in _random_states(rng, 200):
         temperature = rng.uniform(25.0, 50.0, size=4)
-        motors.temperature = temperature.tolist()
-        tau = np.array(motors.torques(qdot.tolist(), u.tolist(), 0.0))
+        tau = np.asarray(motor(qdot, qdot, u, temperature, 0.0)[0]).ravel()
         M = np.array(pb.calculateMassMatrix(bullet.body, q.tolist(), physicsClientId=bullet.client))
         h = np.array(
             pb.calculateInverseDynamics(
