@@ -218,8 +218,10 @@ def test_a_damaged_checkpoint_says_what_to_do_instead_of_resuming(
 # -- a full disk -----------------------------------------------------------------------------------
 
 
-def fill_disk(monkeypatch: pytest.MonkeyPatch, hit: Callable[[Path], bool], nth: int, stays_full: bool) -> None:
-    """ENOSPC from the ``nth`` atomic write that ``hit`` selects (and every later write if ``stays_full``)."""
+def fill_disk(
+    monkeypatch: pytest.MonkeyPatch, hit: Callable[[Path], bool], nth: int, stays_full: bool, code: int = errno.ENOSPC
+) -> None:
+    """``code`` (ENOSPC) from the ``nth`` atomic write that ``hit`` selects (and every later one if ``stays_full``)."""
     real = atomic.write_bytes
     count = 0
 
@@ -227,7 +229,7 @@ def fill_disk(monkeypatch: pytest.MonkeyPatch, hit: Callable[[Path], bool], nth:
         nonlocal count
         count += hit(path)
         if count >= nth and (hit(path) or stays_full):
-            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), str(path))
+            raise OSError(code, os.strerror(code), str(path))
         real(path, data)
 
     monkeypatch.setattr(atomic, "write_bytes", write_bytes)
@@ -280,6 +282,18 @@ def test_a_disk_that_stays_full_still_gives_one_line_and_keeps_the_run(
     line = one_line_error(runner.invoke(app, args))
     (run,) = (tmp_path / "fast").iterdir()
     assert "its status could not be recorded" in line and "free space, then resume with" in line
+    assert RunFolder(run).latest_checkpoint() is not None
+
+
+def test_a_failing_device_gives_one_line_and_keeps_the_run(
+    runner: CliRunner, fast_profile: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    fill_disk(monkeypatch, checkpoint_state, 3, stays_full=False, code=errno.EIO)
+    args = ["train", "--profile", str(fast_profile), "--steps", str(STEPS), "--out", str(tmp_path)]
+    line = one_line_error(runner.invoke(app, args))
+    (run,) = (tmp_path / "fast").iterdir()
+    assert "Input/output error" in line and "fix the cause first, then resume with" in line
+    assert json.loads((run / "run.json").read_text())["status"] == "stopped"
     assert RunFolder(run).latest_checkpoint() is not None
 
 

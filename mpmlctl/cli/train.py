@@ -235,9 +235,9 @@ def train_command(
                 raise reported[0] from exc
             raise
     except OSError as exc:
-        if not disk_full(exc):
-            raise
-        raise RunError(f"no space left on device (writing '{exc.filename}'); free space and try again") from exc
+        if disk_full(exc):
+            raise RunError(f"no space left on device (writing '{exc.filename}'); free space and try again") from exc
+        raise RunError(f"could not write '{exc.filename}' ({exc.strerror}); fix the disk or choose --out DIR") from exc
     finally:
         for loop in loops:
             loop.plant.close()
@@ -294,7 +294,7 @@ def _stopped(target: Target, exc: BaseException) -> MpmlError | None:
     run = target.run
     if run is None:
         return None
-    if isinstance(exc, MpmlError) or disk_full(exc):
+    if isinstance(exc, MpmlError | OSError):  # OSError: a full disk, or a device that failed
         return run.stopped(exc, fresh=target.created)
     if target.created and not run.holds_results():
         run.discard()  # nothing worth resuming: leave no half-made folder
