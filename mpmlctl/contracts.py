@@ -171,3 +171,18 @@ class BatchController(Protocol):
     ) -> list[FloatArray]:
         """``[c.act(o, h) for c, o, h in zip(controllers, obs, h_ref)]`` in one call."""
         ...
+
+
+@runtime_checkable
+class LearningController(Protocol):
+    """A controller that learns, as a learner does: for example an NMPC fitting its model's mismatch.
+
+    Where ``learns`` is True, the core calls ``update`` with every transition of a learning episode, where
+    it calls ``Learner.update``, and never in a test episode; ``train`` accepts a profile with such a
+    controller and no learner. ``snapshot`` must then hold what it learned (it is checkpointed). The
+    class's ``Config`` says so before anything is built, with a ``learns`` attribute of the same value.
+    """
+
+    learns: bool
+
+    def update(self, transition: Transition) -> None: ...

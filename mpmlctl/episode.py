@@ -110,6 +110,9 @@ class Loop:
         if self.learner is not None:
             with self.guard("learner", "update"):
                 self.learner.update(transition)
+        if getattr(self.controller, "learns", False):
+            with self.guard("controller", "update"):
+                self.controller.update(transition)  # type: ignore[union-attr]
 
     def episode(
         self,

@@ -34,6 +34,7 @@ from mpmlctl.runs import Checkpoint, RunFolder, load_checkpoint
 from mpmlctl.training import POSE_NAMES, POSES, build_loop
 
 LEARNER_PREFIX = "learner."
+CONTROLLER_PREFIX = "controller."
 
 
 @dataclass(frozen=True)
@@ -128,12 +129,17 @@ def model_label(profile: Profile) -> str:
 
 
 def method_label(profile: Profile) -> str:
+    """CAL γ=0.97, MPML, NMPC, ...; a controller's ``variant`` (its Config's, if any) in parentheses."""
+    variant = str(getattr(profile.controller.config, "variant", "")) if profile.controller else ""
     if profile.learner is None:
-        return profile.controller.plugin.upper() if profile.controller else "none"
+        name = profile.controller.plugin.upper() if profile.controller else "none"
+        return f"{name} ({variant})" if variant else name
     name = profile.learner.plugin
     if name == "cal":
-        return f"CAL γ={getattr(profile.learner.config, 'gamma', '?')}"
-    return name.upper() if name in ("mpml", "dpg") else name
+        label = f"CAL γ={getattr(profile.learner.config, 'gamma', '?')}"
+    else:
+        label = name.upper() if name in ("mpml", "dpg") else name
+    return f"{label} (NMPC: {variant})" if variant else label
 
 
 def spec_for_path(path: Path) -> Spec:
@@ -200,6 +206,8 @@ class Source:
     profile: Profile
     learner_state: State | None = None
     policy: Policy | None = None
+    controller_state: State | None = None
+    """What a learning controller (``LearningController``) learned, for a run."""
 
 
 def last_checkpoint(path: Path) -> Checkpoint:
@@ -215,7 +223,10 @@ def resolve(spec: Spec) -> Source:
         path = Path(spec.target)
         ckpt = last_checkpoint(path)
         learner = {k[len(LEARNER_PREFIX) :]: v for k, v in ckpt.arrays.items() if k.startswith(LEARNER_PREFIX)}
-        return Source(spec.target, RunFolder(path).profile(), learner_state=learner)
+        controller = {
+            k[len(CONTROLLER_PREFIX) :]: v for k, v in ckpt.arrays.items() if k.startswith(CONTROLLER_PREFIX)
+        }
+        return Source(spec.target, RunFolder(path).profile(), learner_state=learner, controller_state=controller)
     if spec.kind == "policy":
         policy = read_policy(Path(spec.target))
         return Source(spec.target, policy.profile, policy=policy)
@@ -253,6 +264,8 @@ def evaluate(spec: Spec, episodes: int = 1, save_dir: str | None = None) -> Eval
                 install_policy(loop.learner, source.policy)
             elif source.learner_state is not None:
                 loop.learner.restore(source.learner_state)
+        if getattr(loop.controller, "learns", False) and source.controller_state and loop.controller is not None:
+            loop.controller.restore(source.controller_state)
         results = [
             loop.episode(pose, rng=None, learn=False, record=save_dir is not None)
             for _ in range(episodes)

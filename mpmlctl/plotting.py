@@ -6,6 +6,8 @@
   with the setpoints and the nominal controller on each plant.
 - ``knee_control.png`` (Fig. 7): the knee voltage applied after learning, its learned part (on its own
   axis), and the NMPC knee voltage on the idealized model.
+- ``sample_efficiency.png``: squats against steps of plant data on a log scale, for every profile's runs,
+  with horizontal lines for reference profiles that learn nothing (``mpmlctl plot --reference``).
 
 Learning curves are the runs' records. Root height, knee control and the nominal lines need whole
 trajectories, which runs do not record: they come from greedy episodes simulated on the run's plant.
@@ -73,13 +75,21 @@ def read_runs(paths: list[Path]) -> tuple[list[PlotRun], list[Path]]:
     return runs, dry
 
 
-def _greedy(profile: Profile, learner_state: dict[str, np.ndarray] | None, pose: int) -> EpisodeResult:
+def _greedy(
+    profile: Profile,
+    learner_state: dict[str, np.ndarray] | None,
+    pose: int,
+    controller_state: dict[str, np.ndarray] | None = None,
+) -> EpisodeResult:
+    """A greedy episode; ``controller_state`` is restored only into a controller that learns."""
     if is_hardware(profile):  # callers leave hardware out; this keeps a figure from ever moving a robot
         raise RunError(f"profile '{profile.name}' runs on a robot; figures never re-run hardware")
     loop = build_loop(profile)
     try:
         if loop.learner is not None and learner_state is not None:
             loop.learner.restore(learner_state)
+        if loop.controller is not None and controller_state and getattr(loop.controller, "learns", False):
+            loop.controller.restore(controller_state)
         return loop.episode(pose, rng=None, learn=False, record=True)
     finally:
         loop.plant.close()
@@ -181,7 +191,7 @@ def draw_root_height(runs: list[PlotRun]) -> Figure | None:
     plants: dict[str, Profile] = {}
     for i, run in enumerate(shown[:4]):  # the first run of every profile, then their second runs
         source = resolve(Spec("run", str(run.path)))
-        traj = np.array(_greedy(source.profile, source.learner_state, 0).trajectory or [])
+        traj = np.array(_greedy(source.profile, source.learner_state, 0, source.controller_state).trajectory or [])
         ax.plot(traj[:, COLUMN["time"]], traj[:, COLUMN["h"]], color=f"C{i}", label=f"{run.name} {run.path.name}")
         plants.setdefault(run.profile.plant.model_dump_json(), run.profile)
     for style, profile in zip(NOMINAL_STYLES, plants.values(), strict=False):
@@ -212,7 +222,7 @@ def draw_knee_control(runs: list[PlotRun]) -> Figure | None:
     )
     for ax, (name, run) in zip(axes[:, 0], sorted(firsts.items()), strict=True):
         source = resolve(Spec("run", str(run.path)))
-        learned = np.array(_greedy(source.profile, source.learner_state, 0).trajectory or [])
+        learned = np.array(_greedy(source.profile, source.learner_state, 0, source.controller_state).trajectory or [])
         ideal = np.array(_greedy(nominal_profile(source.profile, idealized=True), None, 0).trajectory or [])
         time = learned[:, COLUMN["time"]]
         ax.plot(time, learned[:, COLUMN["u_knee"]], color="C0", label="applied knee voltage (left axis)")
@@ -240,6 +250,37 @@ def draw_knee_control(runs: list[PlotRun]) -> Figure | None:
     )
     fig.suptitle("Knee control after learning, greedy episode from the sitting start", fontsize=10)
     axes[-1, 0].set_xlabel("time (s)")
+    return fig
+
+
+def draw_sample_efficiency(runs: list[PlotRun], references: list[Profile]) -> Figure | None:
+    """Squats against steps of plant data (log scale), mean and 95% band over each profile's runs, and a
+    horizontal line for each reference profile (greedy episodes of a controller that learns nothing)."""
+    groups: dict[str, list[list[dict[str, str]]]] = defaultdict(list)
+    for run in runs:
+        rows = read_csv(run.path / "metrics.csv")
+        if len(rows) >= 2:
+            groups[run.name].append(rows)
+    if not groups:
+        return None
+    fig, ax = plt.subplots(figsize=(10, 4.2), layout="constrained")
+    for index, (name, members) in enumerate(sorted(groups.items())):
+        series = [_series(rows, "squats", "sitting") for rows in members]
+        steps = functools.reduce(np.intersect1d, [s[0] for s in series])
+        mean, half = _band(np.array([s[1][np.isin(s[0], steps)] for s in series]))
+        runs_text = "1 run" if len(members) == 1 else f"{len(members)} runs"
+        ax.plot(steps, mean, color=f"C{index}", marker="o" if len(steps) == 1 else None, label=f"{name} ({runs_text})")
+        ax.fill_between(steps, np.maximum(mean - half, 0.0), mean + half, color=f"C{index}", alpha=0.25, linewidth=0)
+    for style, profile in zip(NOMINAL_STYLES * 4, references, strict=False):
+        squats = float(np.mean([_greedy(profile, None, pose).squats for pose in POSES]))
+        ax.axhline(squats, color="k", linestyle=style, linewidth=1, label=f"{profile.name} (learns nothing)")
+    ax.set_xscale("log")
+    ax.set_xlabel("steps of plant data (learning steps; 10^5 steps = 50 min on the robot)")
+    ax.set_ylabel("squats per episode\n(mean of the greedy pair)")
+    count_axis(ax)
+    ax.grid(alpha=0.3, which="both")
+    ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0)
+    ax.set_title("Sample efficiency: greedy test pairs, mean over runs, band 95% CI", fontsize=10)
     return fig
 
 

@@ -314,3 +314,9 @@ def load_profile(name_or_path: str, overrides: Sequence[str] = ()) -> Profile:
 
     raw, overridden = apply_overrides(read_toml(path), overrides, resolve)
     return profile_from_dict(raw, path.stem, str(path), overridden)
+
+
+def learns(profile: Profile) -> bool:
+    """Training the profile learns something: it has a learner, or its controller's Config ``learns``."""
+    controller = profile.controller
+    return profile.learner is not None or (controller is not None and bool(getattr(controller.config, "learns", False)))

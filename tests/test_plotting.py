@@ -123,3 +123,19 @@ def test_hardware_runs_have_no_trajectory_figures(runs: list[plotting.PlotRun]) 
     assert fig is not None
     assert not [line for ax in fig.axes for line in ax.get_lines() if line.get_linestyle() == "--"]  # no nominal
     plt.close(fig)
+
+
+def test_sample_efficiency_is_log_scaled_with_a_line_per_reference(runs: list[plotting.PlotRun]) -> None:
+    from mpmlctl.profiles import load_profile
+
+    references = [load_profile("coulomb-nmpc"), load_profile("coulomb-oracle")]
+    fig = plotting.draw_sample_efficiency(runs, references)
+    assert fig is not None
+    (ax,) = fig.axes
+    assert ax.get_xscale() == "log" and ax.get_ylim()[0] == 0.0
+    drawn = lines(fig)
+    assert {"bullet (1 run)", "fast (1 run)", "single (1 run)"} <= set(drawn)
+    # coulomb-nmpc squats 0 times on its plant, the oracle 3 times (tests/plugins/controllers/nmpc)
+    assert drawn["coulomb-nmpc (learns nothing)"].get_ydata()[0] == 0.0
+    assert drawn["coulomb-oracle (learns nothing)"].get_ydata()[0] >= 3.0
+    plt.close(fig)

@@ -8,6 +8,7 @@ import subprocess
 import sys
 import time
 import zipfile
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -40,6 +41,18 @@ def start_and_wait_for_checkpoint(profile: Path, out: Path) -> subprocess.Popen[
     return proc
 
 
+def kill_and_resume(runner: CliRunner, profile: Path, out: Path) -> Path:
+    """Train, SIGKILL after the first checkpoint, resume to the end; the run folder."""
+    proc = start_and_wait_for_checkpoint(profile, out)
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    (run,) = (out / profile.stem).iterdir()
+    assert not (run / "final").exists(), "the run finished before it was killed"
+    result = runner.invoke(app, ["train", "--resume", str(run)])
+    assert result.exit_code == 0, result.output
+    return run
+
+
 def final_state(run: Path) -> tuple[dict[str, np.ndarray], str]:
     ckpt = load_checkpoint(run / "final")
     return ckpt.arrays, (run / "metrics.csv").read_text()
@@ -70,18 +83,52 @@ def test_same_seed_same_run(runner: CliRunner, fast_profile: Path, tmp_path: Pat
 
 def test_sigkill_then_resume_matches_uninterrupted(runner: CliRunner, fast_profile: Path, tmp_path: Path) -> None:
     reference, reference_metrics = final_state(train(runner, fast_profile, tmp_path / "ref"))
-    out = tmp_path / "killed"
-    proc = start_and_wait_for_checkpoint(fast_profile, out)
-    os.kill(proc.pid, signal.SIGKILL)
-    proc.wait()
-    (run,) = (out / fast_profile.stem).iterdir()
-    assert not (run / "final").exists(), "the run finished before it was killed"
-    result = runner.invoke(app, ["train", "--resume", str(run)])
-    assert result.exit_code == 0, result.output
-    resumed, resumed_metrics = final_state(run)
+    resumed, resumed_metrics = final_state(kill_and_resume(runner, fast_profile, tmp_path / "killed"))
     assert resumed_metrics == reference_metrics
     assert resumed.keys() == reference.keys()
     assert all(np.array_equal(resumed[k], reference[k]) for k in reference)
+
+
+LEARNED_MODEL = """description = "learned-model NMPC (no learner) with short episodes, for tests"
+[plant]
+plugin = "ideal"
+friction = "coulomb"
+[controller]
+plugin = "nmpc"
+compile = false
+[controller.disturbance]
+mode = "learned"
+features = ["coulomb", "viscous", "constant"]
+forgetting = 1.0
+[task]
+episode_duration = 0.9
+[training]
+test_every_episodes = 2
+checkpoint_every_episodes = 2
+"""
+
+
+def test_a_learning_controller_trains_without_a_learner_and_resumes_exactly(
+    runner: CliRunner, write_profile: Callable[[str, str], Path], tmp_path: Path
+) -> None:
+    """What the controller learned is checkpointed: SIGKILL and resume equal the uninterrupted run."""
+    profile = write_profile("learned-model", LEARNED_MODEL)
+    reference, reference_metrics = final_state(train(runner, profile, tmp_path / "ref"))
+    theta = reference["controller.disturbance.theta"]
+    assert np.abs(theta).max() > 0.01
+    resumed, resumed_metrics = final_state(kill_and_resume(runner, profile, tmp_path / "killed"))
+    assert resumed_metrics == reference_metrics
+    assert all(np.array_equal(resumed[k], reference[k]) for k in reference)
+
+
+def test_a_profile_that_learns_nothing_is_refused(
+    runner: CliRunner, write_profile: Callable[[str, str], Path], tmp_path: Path
+) -> None:
+    profile = write_profile("observer", LEARNED_MODEL.replace('mode = "learned"', 'mode = "observer"'))
+    result = runner.invoke(app, ["train", "--profile", str(profile), "--out", str(tmp_path / "runs")])
+    assert result.exit_code != 0
+    assert "learns nothing" in result.output and "mpmlctl eval" in result.output
+    assert not (tmp_path / "runs").exists()
 
 
 def test_corrupted_checkpoint_is_rejected(runner: CliRunner, fast_profile: Path, tmp_path: Path) -> None:

@@ -8,8 +8,9 @@ import typer
 
 from mpmlctl.cli.app import app, command, console
 from mpmlctl.cli.evaluate import writable_folder
-from mpmlctl.errors import RunError
-from mpmlctl.evaluation import runs_under
+from mpmlctl.errors import ConfigError, RunError
+from mpmlctl.evaluation import is_hardware, runs_under
+from mpmlctl.profiles import load_profile
 
 
 @app.command("plot")
@@ -17,11 +18,20 @@ from mpmlctl.evaluation import runs_under
 def plot_command(
     runs: list[Path] = typer.Argument(..., help="Run folders (or folders holding runs)."),
     out: Path = typer.Option(Path("figures"), "-o", "--out", help="Folder for the PNG files."),
+    reference: list[str] = typer.Option(
+        [], "--reference", "-r", help="A profile that learns nothing, drawn as a line in sample_efficiency.png."
+    ),
 ) -> None:
-    """Draw learning curves (Fig. 3), root-height trajectories (Fig. 5) and knee control (Fig. 7).
+    """Draw learning curves (Fig. 3), root-height trajectories (Fig. 5), knee control (Fig. 7) and the
+    sample efficiency (squats against steps of plant data).
 
     Hardware runs are never re-run: they appear in the learning curves, from their records, only."""
     from mpmlctl import plotting
+
+    references = [load_profile(name) for name in reference]
+    robots = [p.name for p in references if is_hardware(p)]
+    if robots:
+        raise ConfigError(f"--reference {', '.join(robots)}: runs on a robot, and figures never move one")
 
     found = [r for target in runs for r in (runs_under(target) if target.is_dir() else [])]
     if not found:
@@ -40,3 +50,9 @@ def plot_command(
             console.print(f"{name}: not drawn, {missing}")
         else:
             console.print(f"wrote {plotting.save_figure(fig, out / name)}")
+    with console.status("drawing sample_efficiency.png"):
+        fig = plotting.draw_sample_efficiency(chosen, references)
+    if fig is None:
+        console.print("sample_efficiency.png: not drawn, no run has a test pair yet")
+    else:
+        console.print(f"wrote {plotting.save_figure(fig, out / 'sample_efficiency.png')}")

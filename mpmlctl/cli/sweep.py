@@ -13,7 +13,7 @@ from rich.table import Table
 
 from mpmlctl.cli.app import JSON_OPTION, SET_OPTION, app, command, console, print_json
 from mpmlctl.errors import ConfigError
-from mpmlctl.profiles import load_profile
+from mpmlctl.profiles import learns, load_profile
 from mpmlctl.registry import load_plugin
 from mpmlctl.sweep import SIGMA_KEY, Counts, Sweep, parse_grid, run_local
 from mpmlctl.training import check_steps
@@ -120,8 +120,11 @@ def sweep_command(
     if sigma:
         axes[SIGMA_KEY] = _csv(sigma)
     axes.update(parse_grid(grid))
-    if base.learner is None and "learner.plugin" not in axes:
-        raise ConfigError(f"profile '{base.name}' has no learner; give --learners or a profile with [learner]")
+    if not learns(base) and "learner.plugin" not in axes:
+        raise ConfigError(
+            f"profile '{base.name}' learns nothing (no learner, no learning controller); give --learners or a"
+            " profile with [learner]"
+        )
     if executor == "ray":
         from mpmlctl.sweep_ray import import_ray, run_ray
 

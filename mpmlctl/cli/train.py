@@ -20,7 +20,7 @@ from rich.table import Table
 from mpmlctl.cli.app import SET_OPTION, app, command, console, interrupt_exit_code
 from mpmlctl.episode import Loop
 from mpmlctl.errors import ConfigError, MpmlError, RunError
-from mpmlctl.profiles import Profile, load_profile
+from mpmlctl.profiles import Profile, learns, load_profile
 from mpmlctl.registry import plugin_versions
 from mpmlctl.runs import (
     Checkpoint,
@@ -142,8 +142,11 @@ def _new_targets(
                 f" '{resolved.plant.plugin}', which never moves a motor anyway"
             )
         resolved = load_profile(profile, [*overrides, "plant.dry_run=true"])
-    if resolved.learner is None:
-        raise ConfigError(f"profile '{resolved.name}' has no [learner] section; nothing to train (try 'mpmlctl eval')")
+    if not learns(resolved):
+        raise ConfigError(
+            f"profile '{resolved.name}' has no [learner] section and its controller learns nothing; nothing to"
+            " train (try 'mpmlctl eval')"
+        )
     total = (
         check_steps(steps, "--steps")
         if steps is not None

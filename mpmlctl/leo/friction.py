@@ -155,3 +155,5 @@ FrictionModel = Annotated[
 ]
 """Any friction model; a plain string selects a model with its defaults."""
 AnyFriction = NoFriction | CoulombFriction | ThermalFriction
+StatelessFriction = Annotated[NoFriction | CoulombFriction, Field(discriminator="kind"), BeforeValidator(_from_name)]
+"""A friction model without states of its own (the ones a controller's model can hold)."""

@@ -31,7 +31,7 @@ def test_a_hardware_run_alone_gives_learning_curves_without_a_plant(
     result = runner.invoke(app, ["plot", str(tmp_path / "runs"), "-o", str(tmp_path / "figs")])
     assert result.exit_code == 0, result.output
     assert no_plants == []
-    assert [p.name for p in (tmp_path / "figs").iterdir()] == ["learning_curves.png"]
+    assert sorted(p.name for p in (tmp_path / "figs").iterdir()) == ["learning_curves.png", "sample_efficiency.png"]
     flat = " ".join(result.stdout.split())
     assert f"learning curves only (never re-run): {run}" in flat
     assert "root_height.png: not drawn" in flat and "knee_control.png: not drawn" in flat
@@ -55,5 +55,11 @@ def test_hardware_next_to_simulated_runs(
         "knee_control.png",
         "learning_curves.png",
         "root_height.png",
+        "sample_efficiency.png",
     ]
     assert f"left out 1 dry run(s), which have no results: {dry}" in " ".join(result.stdout.split())
+
+
+def test_a_hardware_reference_is_refused(refused: Refused, fast_runs: Path, tmp_path: Path) -> None:
+    refused(["plot", str(fast_runs), "-r", "real-leo", "-o", str(tmp_path / "figs")], "--reference real-leo", "robot")
+    assert not (tmp_path / "figs").exists()

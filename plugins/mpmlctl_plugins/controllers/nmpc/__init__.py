@@ -13,9 +13,11 @@ from typing import ClassVar
 import numpy as np
 from pydantic import BaseModel
 
-from mpmlctl.contracts import FloatArray, Observation, State
+from mpmlctl.contracts import FloatArray, Observation, State, Transition
 from mpmlctl.errors import ActionError, ConfigError
+from mpmlctl.leo import params
 from mpmlctl_plugins.controllers.nmpc.config import NmpcConfig, Weights
+from mpmlctl_plugins.controllers.nmpc.disturbance import DisturbanceEstimator
 from mpmlctl_plugins.controllers.nmpc.rti import Rti, StepReport, iterate, views
 
 __all__ = ["NmpcConfig", "NmpcController", "Weights"]
@@ -28,6 +30,10 @@ class NmpcController:
     is not finite, or the step exceeds ``max_step_ms``, it returns the first control of the shifted
     previous plan instead and reports ``info["fallback"] = 1``. The output is always finite and within
     +-``u_max`` V.
+
+    With a ``disturbance`` in observer mode, each ``act`` first updates the estimate from the last step
+    (this controller's command and where the plant went); in learned mode ``update`` learns it from the
+    learning episodes' transitions (``learns`` is then True). Either way the plan uses the estimate.
     """
 
     Config: ClassVar[type[BaseModel]] = NmpcConfig
@@ -40,13 +46,43 @@ class NmpcController:
         self._info: dict[str, float] = {}
         self._fallbacks = 0
         self._started = False
+        self.disturbance: DisturbanceEstimator | None = None
+        if config.disturbance is not None:
+            self.disturbance = DisturbanceEstimator(
+                config.disturbance, self.rti.rhs, config.control_period, config.compile
+            )
+        self._last = np.full(12, np.nan)
+        """The state and the command of the last act (8 + 4), NaN at an episode start."""
+
+        self.learns = config.learns
+        self._observes = self.disturbance is not None and not config.learns
 
     @property
     def info(self) -> Mapping[str, float]:
         return self._info
 
+    def _observe(self, x: FloatArray) -> None:
+        """Observer mode: the estimate after the step from ``_last`` to ``x``, handed to the model."""
+        if self.disturbance is not None and self._observes:
+            if not np.isnan(self._last[0]):
+                self.disturbance.observe(self._last[:8], self._last[8:], x)
+            self.rti.model_params[:] = self.disturbance.params
+
+    def update(self, transition: Transition) -> None:
+        """Learned mode: learn the disturbance from a learning episode's step (the command that was applied)."""
+        if self.disturbance is None or not self.learns or transition.failed:
+            return
+        u = np.clip(transition.u_nominal + transition.action, -params.VOLTAGE_LIMIT, params.VOLTAGE_LIMIT)
+        self.disturbance.observe(transition.obs.x, u, transition.next_obs.x)
+        self.rti.model_params[:] = self.disturbance.params
+
     def reset(self, obs: Observation, h_ref: float) -> None:
         x0 = self._state(obs)
+        self._last[:] = np.nan
+        if self.disturbance is not None:
+            if self._observes:
+                self.disturbance.clear()
+            self.rti.model_params[:] = self.disturbance.params
         self.rti.initialize(x0 if np.all(np.isfinite(x0)) else np.zeros_like(x0))
         self._fallbacks = 0
         self._started = True
@@ -84,10 +120,11 @@ class NmpcController:
         own = [0.0] * len(controllers)
         groups: dict[int, list[int]] = {}
         for i, ctrl in enumerate(controllers):
+            start = time.perf_counter()
             if not ctrl._started:
-                start = time.perf_counter()
                 ctrl.reset(obs[i], h_ref[i])
-                own[i] = time.perf_counter() - start
+            ctrl._observe(measured[i, :8])
+            own[i] = time.perf_counter() - start
             groups.setdefault(id(ctrl.rti.batched), []).append(i)
         if len(groups) == 1:  # the common case: one config
             return cls._act_group(list(controllers), measured, own)
@@ -143,6 +180,8 @@ class NmpcController:
         elapsed = time.perf_counter() - start
         for i, (ctrl, rti, report) in enumerate(zip(controllers, rtis, reports, strict=True)):
             rti.plan[:] = plans[i]
+            if ctrl._observes:
+                ctrl._last[:8], ctrl._last[8:] = measured[i, :8], u_prev[i]
             fallback = report is None or not report.success or timed_out[i]
             ctrl._fallbacks += fallback
             ctrl._info = {
@@ -173,13 +212,22 @@ class NmpcController:
 
     def snapshot(self) -> State:
         """The warm start: node states X, controls U, last control, QP multipliers, counters."""
+        disturbance = {} if self.disturbance is None else self.disturbance.snapshot()
         return {
             **self.rti.snapshot(),
             "started": np.array([float(self._started)]),
             "fallbacks": np.array([float(self._fallbacks)]),
+            **{f"disturbance.{k}": v for k, v in disturbance.items()},
+            **({"last": self._last.copy()} if self._observes else {}),
         }
 
     def restore(self, state: State) -> None:
         self.rti.restore(state)
         self._started = bool(state["started"][0])
         self._fallbacks = int(state["fallbacks"][0])
+        if self.disturbance is not None:
+            prefix = "disturbance."
+            self.disturbance.restore({k[len(prefix) :]: v for k, v in state.items() if k.startswith(prefix)})
+            if self._observes:
+                self._last[:] = state["last"]
+            self.rti.model_params[:] = self.disturbance.params

@@ -8,6 +8,8 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from mpmlctl.contracts import FloatArray
 from mpmlctl.leo import params
+from mpmlctl.leo.friction import NoFriction, StatelessFriction
+from mpmlctl_plugins.controllers.nmpc.disturbance import DisturbanceConfig
 
 
 def _four(values: FloatArray) -> tuple[float, float, float, float]:
@@ -84,6 +86,16 @@ class NmpcConfig(BaseModel):
         "plan is used (None = off, which keeps closed loops deterministic).",
     )
     compile: bool = Field(True, description="Generate and compile C for the linearisation (else CasADi VM).")
+    model_friction: StatelessFriction = Field(
+        default_factory=NoFriction,
+        description="Friction law of the NMPC's own model: 'none' (the idealized model) or a coulomb model "
+        "(the friction-aware 'oracle' NMPC when it matches the plant's), model.",
+    )
+    disturbance: DisturbanceConfig | None = Field(
+        None,
+        description="An input disturbance d(qdot) in the model, estimated online from the one-step prediction "
+        "error: offset-free NMPC or learned-model NMPC (None = off), section.",
+    )
 
     @model_validator(mode="after")
     def _check(self) -> NmpcConfig:
@@ -96,6 +108,21 @@ class NmpcConfig(BaseModel):
                 f"({self.horizon_s / self.intervals} s); raise intervals or lower control_period"
             )
         return self
+
+    @property
+    def learns(self) -> bool:
+        """The controller keeps learning across episodes (its model): it can be trained without a learner."""
+        return self.disturbance is not None and self.disturbance.mode == "learned"
+
+    @property
+    def variant(self) -> str:
+        """What sets this NMPC apart from the paper's, for tables ("" for the paper's)."""
+        parts = []
+        if self.model_friction.kind != "none":
+            parts.append(f"{self.model_friction.voltage:g} V friction model")
+        if self.disturbance is not None:
+            parts.append("learned model" if self.learns else "offset-free")
+        return ", ".join(parts)
 
     @property
     def interval_s(self) -> float:

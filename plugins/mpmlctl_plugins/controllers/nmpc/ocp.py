@@ -20,7 +20,7 @@ import numpy as np
 
 from mpmlctl.leo import kinematics as kin
 from mpmlctl.leo import params
-from mpmlctl.leo.integrate import rk4_control_step
+from mpmlctl.leo.integrate import rk4_control_step, rk4_sensitivities
 from mpmlctl_plugins.controllers.nmpc.config import NmpcConfig
 
 NX, NU, NQ = 8, 4, 4
@@ -66,12 +66,18 @@ def constraint_bounds(cfg: NmpcConfig) -> tuple[np.ndarray, np.ndarray]:
     return lower, upper
 
 
+def n_params(rhs: ca.Function) -> int:
+    """Length of the model parameter p of ``rhs(x, u[, p])``: 0 for the plain model ``rhs(x, u)``."""
+    return rhs.size1_in(2) if rhs.n_in() > 2 else 0
+
+
 def _acceleration_jacobian(rhs: ca.Function) -> ca.Function:
-    """``acc(x, u) -> (qddot, d qddot / d(x, u))`` from the right-hand side (rows 4..7 of f)."""
+    """``acc(x, u[, p]) -> (qddot, d qddot / d(x, u))`` from the right-hand side (rows 4..7 of f)."""
     x = ca.SX.sym("x", NX)
     u = ca.SX.sym("u", NU)
-    a = rhs(x, u)[NQ:]
-    return ca.Function("acc", [x, u], [a, ca.jacobian(a, ca.vertcat(x, u))])
+    extra = [ca.SX.sym("p", n_params(rhs))] if n_params(rhs) else []
+    a = rhs(x, u, *extra)[NQ:]
+    return ca.Function("acc", [x, u, *extra], [a, ca.jacobian(a, ca.vertcat(x, u))])
 
 
 def _lu_factor(n: int) -> ca.Function:
@@ -119,14 +125,16 @@ def _radau_interval(rhs: ca.Function, cfg: NmpcConfig, sensitivities: bool = Tru
     acc = _acceleration_jacobian(rhs)
     xs = ca.SX.sym("x", NX)
     us = ca.SX.sym("u", NU)
+    ps = [ca.SX.sym("p", n_params(rhs))] if n_params(rhs) else []
     # Value only: a call computes every output, so the Newton iterations must not call ``acc``.
-    acc_value = ca.Function("acc_value", [xs, us], [rhs(xs, us)[NQ:]])
+    acc_value = ca.Function("acc_value", [xs, us, *ps], [rhs(xs, us, *ps)[NQ:]])
     lu = _lu_factor(NQ * s)
     solve1 = _lu_solve(NQ * s, 1)
     solve12 = _lu_solve(NQ * s, NX + NU)
     h = cfg.interval_s / cfg.integrator_steps
     x = ca.MX.sym("x", NX)
     u = ca.MX.sym("u", NU)
+    p = [ca.MX.sym("p", n_params(rhs))] if n_params(rhs) else []  # constant over the interval
     q, v = x[:NQ], x[NQ:]
     S = ca.horzcat(ca.MX.eye(NX), ca.MX.zeros(NX, NU))
     E = ca.horzcat(ca.MX.zeros(NU, NX), ca.MX.eye(NU))
@@ -146,20 +154,20 @@ def _radau_interval(rhs: ca.Function, cfg: NmpcConfig, sensitivities: bool = Tru
             ]
         )
 
-    a0, J0 = acc(ca.vertcat(q, v), u)
+    a0, J0 = acc(ca.vertcat(q, v), u, *p)
     for _ in range(cfg.integrator_steps):
         factors = lu(newton_matrix([J0[:, :NQ]] * s, [J0[:, NQ:NX]] * s))
         kv = [a0] * s
         for _ in range(cfg.newton_iterations):
-            g = ca.vertcat(*[kv[i] - acc_value(ca.vertcat(*st), u) for i, st in enumerate(stages(q, v, kv))])
+            g = ca.vertcat(*[kv[i] - acc_value(ca.vertcat(*st), u, *p) for i, st in enumerate(stages(q, v, kv))])
             step = solve1(factors, g)
             kv = [kv[i] - step[NQ * i : NQ * (i + 1)] for i in range(s)]
         st = stages(q, v, kv)
         if not sensitivities:
             q, v = st[-1]
-            a0, J0 = acc(ca.vertcat(q, v), u)
+            a0, J0 = acc(ca.vertcat(q, v), u, *p)
             continue
-        evaluated = [acc(ca.vertcat(*point), u) for point in st]
+        evaluated = [acc(ca.vertcat(*point), u, *p) for point in st]
         jac = [e[1] for e in evaluated]
         jq = [j[:, :NQ] for j in jac]
         jv = [j[:, NQ:NX] for j in jac]
@@ -172,36 +180,21 @@ def _radau_interval(rhs: ca.Function, cfg: NmpcConfig, sensitivities: bool = Tru
         a0, J0 = evaluated[-1]  # ... so its Jacobian is the next step's Newton Jacobian
         S = ca.vertcat(Sq + h * Sv + h * h * combine(A2[-1], dk), Sv + h * combine(A[-1], dk))
     if not sensitivities:
-        return ca.Function("interval_end", [x, u], [ca.vertcat(q, v)], ["x", "u"], ["x_next"])
-    return ca.Function("interval", [x, u], [ca.vertcat(q, v), S], ["x", "u"], ["x_next", "sens"])
+        return ca.Function("interval_end", [x, u, *p], [ca.vertcat(q, v)], ["x", "u", *_p_name(p)], ["x_next"])
+    return ca.Function("interval", [x, u, *p], [ca.vertcat(q, v), S], ["x", "u", *_p_name(p)], ["x_next", "sens"])
+
+
+def _p_name(p: list[Any]) -> list[str]:
+    return ["p"] * len(p)
 
 
 def _rk4_interval(rhs: ca.Function, cfg: NmpcConfig, sensitivities: bool = True) -> ca.Function:
     """One shooting interval by classical RK4, forward sensitivities propagated stage by stage."""
-    xs = ca.SX.sym("x", NX)
-    us = ca.SX.sym("u", NU)
-    fx = rhs(xs, us)
-    jac = ca.Function("rhs_jac", [xs, us], [fx, ca.jacobian(fx, ca.vertcat(xs, us))])
-    h = cfg.interval_s / cfg.integrator_steps
-    x = ca.MX.sym("x", NX)
-    u = ca.MX.sym("u", NU)
-    S = ca.horzcat(ca.MX.eye(NX), ca.MX.zeros(NX, NU))
-    E = ca.horzcat(ca.MX.zeros(NU, NX), ca.MX.eye(NU))
-    xk = x
-    if not sensitivities:
-        return rk4_control_step(rhs, cfg.interval_s, cfg.integrator_steps, name="interval_end")
-    for _ in range(cfg.integrator_steps):
-        k1, J1 = jac(xk, u)
-        d1 = J1 @ ca.vertcat(S, E)
-        k2, J2 = jac(xk + h / 2 * k1, u)
-        d2 = J2 @ ca.vertcat(S + h / 2 * d1, E)
-        k3, J3 = jac(xk + h / 2 * k2, u)
-        d3 = J3 @ ca.vertcat(S + h / 2 * d2, E)
-        k4, J4 = jac(xk + h * k3, u)
-        d4 = J4 @ ca.vertcat(S + h * d3, E)
-        xk = xk + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-        S = S + h / 6 * (d1 + 2 * d2 + 2 * d3 + d4)
-    return ca.Function("interval", [x, u], [xk, S], ["x", "u"], ["x_next", "sens"])
+    if sensitivities:
+        return rk4_sensitivities(rhs, cfg.interval_s, cfg.integrator_steps, name="interval")
+    if n_params(rhs):
+        raise ValueError("the rk4 interval without sensitivities takes no model parameter")
+    return rk4_control_step(rhs, cfg.interval_s, cfg.integrator_steps, name="interval_end")
 
 
 def interval_function(rhs: ca.Function, cfg: NmpcConfig, sensitivities: bool = True) -> ca.Function:
@@ -224,19 +217,21 @@ def trapezoid_weights(cfg: NmpcConfig) -> np.ndarray:
 def linearization(rhs: ca.Function, cfg: NmpcConfig) -> ca.Function:
     """Everything the RTI needs from CasADi at one iterate, in one (compiled) call, ready to condense.
 
-    ``linearize(X, U, h_ref) -> (S, R, C, defect)`` with X the (8 x N+1) node states and U the (4 x N) controls:
+    ``linearize(X, U, h_ref[, P]) -> (S, R, C, defect)`` with X the (8 x N+1) node states and U the (4 x N) controls:
     S (8 x 13N) holds [A_k d_k B_k] per interval (sensitivities of the integrated interval end, and
     the shooting gap d_k = F(X_k, U_k) - X_{k+1}); R (7 x 9N) holds [dr/dx r] at the nodes 1..N
     (residuals and their state Jacobian) scaled by sqrt(w_k), C (9 x 9N) likewise [dc/dx c] for the
     path constraints, divided by ``CONSTRAINT_SCALE`` (node 0 is the fixed measured state). The last
     column of each block multiplies the constant 1 of the condenser's homogeneous node rows. ``defect``
-    is the largest shooting gap max |d_k| (rad or rad/s).
+    is the largest shooting gap max |d_k| (rad or rad/s). P is the parameter of a model ``rhs(x, u, p)``
+    (a learned or estimated disturbance), held over the horizon; the plain model ``rhs(x, u)`` has none.
     """
     n = cfg.intervals
     X = ca.MX.sym("X", NX, n + 1)
     U = ca.MX.sym("U", NU, n)
     href = ca.MX.sym("h_ref")
-    Xn, sens = interval_function(rhs, cfg).map(n)(X[:, :n], U)
+    P = [ca.MX.sym("P", n_params(rhs))] if n_params(rhs) else []  # the model parameter, one for the horizon
+    Xn, sens = interval_function(rhs, cfg).map(n)(X[:, :n], U, *[ca.repmat(p, 1, n) for p in P])
     gaps = Xn - X[:, 1:]
     m = NX + NU
     S = ca.horzcat(
@@ -250,12 +245,14 @@ def linearization(rhs: ca.Function, cfg: NmpcConfig) -> ca.Function:
     C = ca.horzcat(*[ca.diag(inv_scale) @ ca.horzcat(c_x[:, NX * k : NX * (k + 1)], c[:, k]) for k in range(n)])
     defect = ca.mmax(ca.fabs(gaps))
     outputs = [ca.densify(o) for o in (S, R, C, defect)]
-    return ca.Function("nmpc_linearize", [X, U, href], outputs, ["X", "U", "h_ref"], ["S", "R", "C", "defect"])
+    names = ["X", "U", "h_ref", *["P"] * len(P)]
+    return ca.Function("nmpc_linearize", [X, U, href, *P], outputs, names, ["S", "R", "C", "defect"])
 
 
-def hold_voltage(rhs: ca.Function, x: np.ndarray) -> np.ndarray:
-    """Voltages that give zero joint acceleration at state ``x`` (V): the initial control guess."""
+def hold_voltage(rhs: ca.Function, x: np.ndarray, p: np.ndarray | None = None) -> np.ndarray:
+    """Voltages that give zero joint acceleration at state ``x`` (V) under model parameter ``p``: the
+    initial control guess."""
     acc = _acceleration_jacobian(rhs)
-    a, J = acc(x, np.zeros(NU))
+    a, J = acc(x, np.zeros(NU), *([] if p is None else [p]))
     du = np.linalg.solve(np.asarray(J)[:, NX:], -np.asarray(a).ravel())
     return np.asarray(du, dtype=float)

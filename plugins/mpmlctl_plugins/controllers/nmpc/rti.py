@@ -22,6 +22,7 @@ from mpmlctl.leo.dynamics import leo_rhs
 from mpmlctl_plugins.controllers.nmpc import ocp
 from mpmlctl_plugins.controllers.nmpc.codegen import Batched
 from mpmlctl_plugins.controllers.nmpc.config import NmpcConfig
+from mpmlctl_plugins.controllers.nmpc.disturbance import disturbed_rhs
 from mpmlctl_plugins.controllers.nmpc.qp import Condenser, QpSolver
 
 NX, NU = ocp.NX, ocp.NU
@@ -40,8 +41,14 @@ class StepReport(NamedTuple):
 
 @functools.lru_cache(maxsize=8)
 def machinery(cfg: NmpcConfig) -> tuple[ca.Function, Batched, Condenser]:
-    """The idealized right-hand side, the compiled linearisation (any batch size) and the condenser, once per config."""
-    rhs = leo_rhs()
+    """The model's right-hand side, the compiled linearisation (any batch size) and the condenser, once per config.
+
+    The model is the idealized Leo, with ``model_friction`` if any, as ``rhs(x, u)``; with a disturbance it is
+    ``rhs(x, u, p)``, p the disturbance's parameters (``Rti.model_params``).
+    """
+    rhs = leo_rhs(cfg.model_friction)
+    if cfg.disturbance is not None:
+        rhs = disturbed_rhs(rhs, cfg.disturbance)
     return rhs, Batched(ocp.linearization(rhs, cfg), cfg.compile), Condenser(cfg)
 
 
@@ -84,7 +91,10 @@ def _iterate(rtis: Sequence[Rti], plans: FloatArray, x0: FloatArray, h_ref: Floa
     start = time.perf_counter()
     cfg = rtis[0].cfg
     X, U, u_prev = views(cfg, plans)
-    lin = rtis[0].batched([X, U, h_ref])
+    inputs = [X, U, h_ref]
+    if rtis[0].model_params.size:
+        inputs.append(np.array([r.model_params for r in rtis]))
+    lin = rtis[0].batched(inputs)
     compiled = time.perf_counter()
     batch = rtis[0].condenser.condense(x0, X, U, u_prev, lin)
     condensed = time.perf_counter()
@@ -143,11 +153,13 @@ class Rti:
         X, U, u_prev = views(cfg, self.plan[None])
         self.X, self.U, self.u_prev = X[0], U[0], u_prev[0]
         self.theta = cfg.control_period / cfg.interval_s if cfg.shift == "interpolate" else 0.0
+        self.model_params = np.zeros(ocp.n_params(self.rhs))
+        """The model parameter p of ``rhs(x, u, p)`` for the next iterations (empty for ``rhs(x, u)``)."""
 
     def initialize(self, x0: FloatArray) -> None:
         """A cold iterate: every node at x0, every control at the voltage holding x0 still."""
         self.X[:] = x0
-        hold = ocp.hold_voltage(self.rhs, x0)
+        hold = ocp.hold_voltage(self.rhs, x0, self.model_params if self.model_params.size else None)
         if not np.all(np.isfinite(hold)):
             hold = np.zeros(NU)
         self.U[:] = np.clip(hold, -self.cfg.u_max, self.cfg.u_max)

@@ -53,6 +53,25 @@ def test_coulomb_friction_stalls_short_of_the_setpoints(controller: NmpcControll
         assert result["switches"] == 0
 
 
+ORACLE = {"model_friction": {"kind": "coulomb", "voltage": 0.2, "sharpness": 20.0}, "compile": False}
+
+
+@pytest.mark.parametrize("pose", [0, 1], ids=["sitting", "standing"])
+def test_friction_aware_oracle_squats_on_the_coulomb_plant(
+    make_controller: Callable[..., NmpcController], pose: int
+) -> None:
+    """With the plant's 0.2 V friction in its model (smoothed to tanh(20 qdot)) the NMPC squats 3 times."""
+    result = squat_episode(make_controller(**ORACLE), pose, friction=0.2)
+    assert result["failed"] == 0.0
+    assert result["violations"] == 0
+    assert result["switches"] >= 6
+
+
+def test_model_friction_must_be_stateless() -> None:
+    with pytest.raises(ValidationError, match="'none', 'coulomb'"):
+        NmpcConfig.model_validate({"model_friction": "thermal"})
+
+
 box_low = np.r_[params.Q_LOWER, [-10.0] * 4]
 box_high = np.r_[params.Q_UPPER, [10.0] * 4]
 
