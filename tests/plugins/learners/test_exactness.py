@@ -8,8 +8,11 @@ run does (exploration, revisited and new tiles, setpoint switches, a failure, re
 live traces at the snapshot), plus a 12-bit key space (collisions and probe sequences) and learning
 rates large enough to clip actor weights at the action limit.
 
-The float arithmetic is numpy's on x86-64 (IEEE double, no fast-math); a platform whose numpy
-rounds a 4-element dot product differently would differ in the last bits, and these tests say so.
+The float arithmetic is numpy's on x86-64 (IEEE double, no fast-math), and its last bits depend on
+the CPU numpy runs on: each stream has one digest per platform it was recorded on, an Intel CPU with
+AVX-512 (2026-12-15) and an AMD EPYC with AVX2 only (2026-12-17; numpy 2.4.6 on both). A stream must
+equal one of them; any change of the arithmetic changes every digest. A new platform that rounds
+differently fails here, and its digests are then added, after the results have been checked on it.
 """
 
 from __future__ import annotations
@@ -82,19 +85,19 @@ def run(learner: TileDpgLearner, seed: int) -> tuple[list[np.ndarray], dict[str,
 
 
 CASES = {
-    "mpml": (MpmlLearner, {"ou_sigma": 0.05}, "0cc4ce8541293d34"),
+    "mpml": (MpmlLearner, {"ou_sigma": 0.05}, ("0cc4ce8541293d34", "5fe79ba2bec8826b")),
     "mpml-fast-thermal": (
         MpmlLearner,
         {"ou_sigma": 0.05, "alpha": 0.5, "beta_a": 0.5, "use_temperature": True},
-        "483ccd9b68ad6cfb",
+        ("483ccd9b68ad6cfb", "e280ada831a201b9"),
     ),
-    "cal": (CalLearner, {"ou_sigma": 0.05}, "9b0567666efa4b2d"),
+    "cal": (CalLearner, {"ou_sigma": 0.05}, ("9b0567666efa4b2d", "b5f03e5e6a176fb4")),
     "cal-g099-continuing": (
         CalLearner,
         {"ou_sigma": 0.02, "gamma": 0.99, "switch_ends_episode": False},
-        "5745be9e567b0255",
+        ("5745be9e567b0255",),  # the same on both platforms
     ),
-    "dpg": (DpgLearner, {"ou_sigma": 0.1, "failure_reward": -100.0}, "c740d699b0f4bcf7"),
+    "dpg": (DpgLearner, {"ou_sigma": 0.1, "failure_reward": -100.0}, ("c740d699b0f4bcf7", "d35dde548def9dcf")),
 }
 
 
@@ -102,7 +105,7 @@ CASES = {
 def test_learner_stream_is_bit_identical_to_the_recorded_one(case: str) -> None:
     cls, settings, expected = CASES[case]
     actions, arrays = run(cls(cls.Config(**settings)), seed=len(case))
-    assert digest(actions, arrays) == expected
+    assert digest(actions, arrays) in expected
 
 
 def test_core_with_collisions_and_clipped_actor_is_bit_identical_to_the_recorded_one() -> None:
@@ -123,7 +126,7 @@ def test_core_with_collisions_and_clipped_actor_is_bit_identical_to_the_recorded
         x = x_next
     snapshot = core.snapshot()
     assert core.memory.collisions > 0 and np.abs(snapshot["weights"][:, 5:]).max() == 1.5
-    assert digest(outputs, snapshot) == "08c87f083f67f93e"
+    assert digest(outputs, snapshot) in ("08c87f083f67f93e", "861b8c05ae0d2b5b")
 
 
 def test_long_clipped_actor_is_bit_identical_to_the_recorded_one() -> None:
@@ -142,4 +145,4 @@ def test_long_clipped_actor_is_bit_identical_to_the_recorded_one() -> None:
         x = x_next
     snapshot = core.snapshot()
     assert (np.abs(snapshot["weights"][:, 5:]) == 0.3).sum() > 100
-    assert digest(errors, snapshot) == "b07666a68f37b826"
+    assert digest(errors, snapshot) in ("b07666a68f37b826", "0feab7bf105d8f1c")
