@@ -4,14 +4,17 @@
         -> plant.step(clip(u_hat + u_rl)) -> x_{k+1} -> learner.update (reward from its own signal)
 
 The same loop serves learning episodes (exploration and updates) and greedy test episodes. It is a
-generator that yields the plant steps and nominal actions it needs (``mpmlctl.lockstep``), so that
-lock-step training can make them for many runs at once; ``Loop.episode`` runs it alone.
+generator that yields the plant steps, nominal actions and learner actions it needs (``mpmlctl.lockstep``),
+so that lock-step training can make them for many runs at once; ``Loop.episode`` runs it alone. After
+each step it also yields a ``StepReport``: the Gymnasium environment (``mpmlctl.gym``) answers the
+learner's calls with its agent's actions and turns the reports into rewards; ``lockstep.drive`` passes
+over them.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable, Generator, Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -20,7 +23,7 @@ from mpmlctl.contracts import Controller, FloatArray, Learner, Observation, Plan
 from mpmlctl.errors import ActionError
 from mpmlctl.leo import params
 from mpmlctl.leo.kinematics import root_height
-from mpmlctl.lockstep import Call, Steps, run_alone
+from mpmlctl.lockstep import Call, run_alone
 from mpmlctl.plugin_errors import PluginCall, checked_action, plugin_call
 from mpmlctl.registry import Kind
 from mpmlctl.task import SquatTask, StepOutcome
@@ -28,6 +31,9 @@ from mpmlctl.task import SquatTask, StepOutcome
 JOINTS, N_JOINTS = params.JOINTS, params.N_JOINTS
 Predictor = Callable[[FloatArray, FloatArray], FloatArray]
 """One control step of the idealized model: (x (8,), u (4,)) -> x_next (8,)."""
+_NOT_CHOSEN = np.zeros(N_JOINTS)
+"""``next_action`` of a reported step: the learner has not chosen it yet."""
+_NOT_CHOSEN.flags.writeable = False
 
 TRAJECTORY_COLUMNS = (
     ["time"]
@@ -75,6 +81,20 @@ class EpisodeResult:
         return float(np.sqrt(self.mismatch_sq / (self.steps * N_JOINTS))) if self.steps else 0.0
 
 
+@dataclass(frozen=True, slots=True)
+class StepReport:
+    """One control step, reported right after it (before the nominal and the learner act on its outcome)."""
+
+    transition: Transition
+    """The step as the learner will see it, except ``next_action`` (not chosen yet: zeros)."""
+    outcome: StepOutcome
+    so_far: EpisodeResult
+    """The episode's totals including this step (the loop's own record, updated in place as it goes on)."""
+
+
+EpisodeSteps = Generator[Call | StepReport, Any, EpisodeResult]
+
+
 @dataclass
 class Loop:
     """The closed loop's components. ``controller`` or ``learner`` may be absent.
@@ -99,11 +119,12 @@ class Loop:
         u = yield Call(self.controller, "act", (obs, h_ref), self.guard("controller", "act"))
         return checked_action("controller", self.names.get("controller", "?"), "act", u)
 
-    def learned(self, obs: Observation, h_ref: float, u_nom: FloatArray, rng: np.random.Generator | None) -> FloatArray:
+    def learned(
+        self, obs: Observation, h_ref: float, u_nom: FloatArray, rng: np.random.Generator | None
+    ) -> Generator[Call, Any, FloatArray]:
         if self.learner is None:
             return np.zeros(N_JOINTS)
-        with self.guard("learner", "act"):
-            a = self.learner.act(obs, h_ref, u_nom, rng)
+        a = yield Call(self.learner, "act", (obs, h_ref, u_nom, rng), self.guard("learner", "act"))
         return checked_action("learner", self.names.get("learner", "?"), "act", a)
 
     def update(self, transition: Transition) -> None:
@@ -131,7 +152,7 @@ class Loop:
         learn: bool,
         max_steps: int | None = None,
         record: bool = False,
-    ) -> Steps[EpisodeResult]:
+    ) -> EpisodeSteps:
         """One episode from start pose ``start`` (0 sitting, 1 standing, or drawn from a Generator).
 
         ``rng`` None means greedy: no exploration noise.
@@ -148,7 +169,7 @@ class Loop:
             with self.guard("learner", "reset"):
                 self.learner.reset()
         u_nom = yield from self.nominal(obs, h_ref)
-        a = self.learned(obs, h_ref, u_nom, rng)
+        a = yield from self.learned(obs, h_ref, u_nom, rng)
 
         limit = task.episode_steps if max_steps is None else min(max_steps, task.episode_steps)
         result = EpisodeResult(pose, 0, 0, [], 0.0, 0.0, False, 0.0, 0.0, 0, 0, 0, 0, [] if record else None)
@@ -166,14 +187,19 @@ class Loop:
             self._account(result, k, next_obs, outcome, mismatch)
             if result.trajectory is not None:
                 result.trajectory.append(_row(next_obs, h_ref, u_nom, a, u, outcome.cost, mismatch))
+            next_h_ref = outcome.h_ref_next
+            step = Transition(
+                obs, h_ref, a, u_nom, next_obs, next_h_ref, _NOT_CHOSEN, outcome.cost, mismatch, outcome.failed, q_ideal
+            )
+            yield StepReport(step, outcome, result)
 
             last = outcome.done or k == limit - 1
-            next_h_ref = outcome.h_ref_next
-            next_u_nom = np.zeros(N_JOINTS) if outcome.failed else (yield from self.nominal(next_obs, next_h_ref))
-            next_a = np.zeros(N_JOINTS) if outcome.failed else self.learned(next_obs, next_h_ref, next_u_nom, rng)
-            pending = Transition(
-                obs, h_ref, a, u_nom, next_obs, next_h_ref, next_a, outcome.cost, mismatch, outcome.failed, q_ideal
-            )
+            if outcome.failed:  # absorbing: nobody acts any more
+                next_u_nom, next_a = np.zeros(N_JOINTS), np.zeros(N_JOINTS)
+            else:
+                next_u_nom = yield from self.nominal(next_obs, next_h_ref)
+                next_a = yield from self.learned(next_obs, next_h_ref, next_u_nom, rng)
+            pending = replace(step, next_action=next_a)
             obs, h_ref, u_nom, a = next_obs, next_h_ref, next_u_nom, next_a
             if last:
                 break

@@ -1,10 +1,12 @@
 """Lock-step execution: many independent runs step together in one process.
 
-An episode (``mpmlctl.episode``) is a generator. Wherever it needs a plant step or a nominal action it
-yields a ``Call`` and receives the result. ``drive`` advances a list of such generators in lock step:
-each round it gathers their pending calls, groups them by the target's class and method, and makes
-one call per group, to the class's batch method where the plugin offers one (``step_batch``,
-``act_batch``; see ``mpmlctl.contracts``), else one call per target. A single run is a batch of one.
+An episode (``mpmlctl.episode``) is a generator. Wherever it needs a plant step, a nominal action or a
+learner's action it yields a ``Call`` and receives the result. ``drive`` advances a list of such
+generators in lock step: each round it gathers their pending calls, groups them by the target's class
+and method, and makes one call per group, to the class's batch method where the plugin offers one
+(``step_batch``, ``act_batch``; see ``mpmlctl.contracts``), else one call per target. A single run is a
+batch of one. Anything else a run yields is a report for a driver that steps it by hand (the
+Gymnasium environment, ``mpmlctl.gym``); ``drive`` resumes the run at once.
 
 Each run keeps its own components and random generator, so the order in which runs are served within
 a round cannot change a run's result.
@@ -31,33 +33,60 @@ class Call:
     guard: AbstractContextManager[None] = _UNGUARDED
 
 
-Steps = Generator[Call, Any, T]
-"""A computation that yields the calls it needs and returns its result."""
+Steps = Generator[Any, Any, T]
+"""A computation that yields the calls it needs (and reports, which ``drive`` passes over) and returns its result."""
+
+
+@dataclass(frozen=True, slots=True)
+class _Raised:
+    """The error of one call of a group made one target at a time: it belongs to that call's run only."""
+
+    error: Exception
 
 
 def _execute(calls: Sequence[Call]) -> list[Any]:
-    """Make calls of one class and method: one batch call if the class offers it."""
+    """Make calls of one class and method: one batch call if the class offers it (its error is every
+    call's), else one call per target (each error, as ``_Raised``, its own call's)."""
     first = calls[0]
     batch = getattr(type(first.target), f"{first.method}_batch", None)
-    with first.guard:
-        if batch is not None:
+    if batch is not None:
+        with first.guard:
             columns = list(zip(*(c.args for c in calls), strict=True))
             return list(batch([c.target for c in calls], *columns))
-        return [getattr(c.target, c.method)(*c.args) for c in calls]
+    results: list[Any] = []
+    for c in calls:
+        try:
+            with c.guard:
+                results.append(getattr(c.target, c.method)(*c.args))
+        except Exception as exc:
+            results.append(_Raised(exc))
+    return results
+
+
+def make_call(call: Call) -> Any:
+    """Make one call exactly as ``drive`` makes it (a batch of one where the class has a batch method)."""
+    (value,) = _execute([call])
+    if isinstance(value, _Raised):
+        raise value.error
+    return value
 
 
 def drive(runs: Sequence[Steps[T]]) -> list[T | Exception]:
     """Advance every run to its end; a run that raises an ``Exception`` is dropped with it as its result.
 
     A ``BaseException`` that is not an ``Exception`` (KeyboardInterrupt, SystemExit) stops every run and
-    propagates. An error raised by a batch call is thrown into each run of that batch.
+    propagates. An error raised by a batch call is thrown into each run of that batch; an error of a
+    call made on its own, into its run only.
     """
     results: list[T | Exception | None] = [None] * len(runs)
     pending: dict[int, Call] = {}
 
     def advance(i: int, value: Any = None, error: Exception | None = None) -> None:
         try:
-            pending[i] = runs[i].throw(error) if error is not None else runs[i].send(value)
+            item = runs[i].throw(error) if error is not None else runs[i].send(value)
+            while not isinstance(item, Call):  # a report, for a driver stepping the run by hand
+                item = runs[i].send(None)
+            pending[i] = item
         except StopIteration as stop:
             pending.pop(i, None)
             results[i] = stop.value
@@ -79,7 +108,10 @@ def drive(runs: Sequence[Steps[T]]) -> list[T | Exception]:
                     advance(i, error=exc)
                 continue
             for i, value in zip(members, values, strict=True):
-                advance(i, value)
+                if isinstance(value, _Raised):
+                    advance(i, error=value.error)
+                else:
+                    advance(i, value)
     return results  # type: ignore[return-value]
 
 

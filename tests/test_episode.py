@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import re
 from collections.abc import Callable
+from dataclasses import fields
 from pathlib import Path
 from typing import Any
 
@@ -11,8 +12,9 @@ import numpy as np
 import pytest
 
 from mpmlctl.contracts import Transition
-from mpmlctl.episode import Loop
+from mpmlctl.episode import Loop, StepReport
 from mpmlctl.errors import ActionError, PluginError
+from mpmlctl.lockstep import make_call
 from mpmlctl.profiles import load_profile
 from mpmlctl.training import build_loop
 
@@ -72,3 +74,30 @@ def test_transitions_carry_the_idealized_prediction(loop: Loop) -> None:
         predicted = loop.predict(t.obs.x, t.u_nominal)[:4]
         assert t.q_ideal is not None and np.array_equal(t.q_ideal, predicted)
         assert t.mismatch == pytest.approx(float(np.linalg.norm(t.next_obs.q - predicted)), rel=1e-15)
+
+
+def test_each_step_is_reported_before_the_learner_acts_on_it(loop: Loop) -> None:
+    """What ``mpmlctl.gym`` reads: the transition the learner will learn from (but its next action), and the totals."""
+    episode = loop.episode_steps(0, rng=np.random.default_rng(0), learn=True)
+    updates: list[Transition] = []
+    loop.learner.update = updates.append  # type: ignore[method-assign, union-attr]
+    reports, value, calls = [], None, []
+    try:
+        while True:
+            item = episode.send(value)
+            if isinstance(item, StepReport):
+                reports.append(item)
+                value = None
+            else:
+                calls.append((item.method, len(reports)))
+                value = make_call(item)
+    except StopIteration as stop:
+        result = stop.value
+    assert len(reports) == len(updates) == result.steps == 10
+    others = [f.name for f in fields(Transition) if f.name != "next_action"]
+    for report, update in zip(reports, updates, strict=True):
+        assert all(getattr(report.transition, name) is getattr(update, name) for name in others)
+        assert not report.transition.next_action.any()
+    assert reports[-1].so_far is result
+    assert calls[:3] == [("act", 0), ("act", 0), ("step", 0)], "nominal and learner act, then the plant steps"
+    assert calls[3:6] == [("act", 1), ("act", 1), ("step", 1)], "the first step is reported before anyone acts again"

@@ -189,6 +189,34 @@ def test_an_error_in_one_run_is_its_result_only() -> None:
     assert results[0] == 4.0 and isinstance(results[1], ValueError)
 
 
+class Flaky:
+    """No batch method: the driver calls each target on its own."""
+
+    def __init__(self, broken: bool) -> None:
+        self.broken = broken
+
+    def scale(self, x: float) -> float:
+        if self.broken:
+            raise ValueError("this target broke")
+        return 2.0 * x
+
+
+def test_an_error_of_a_call_made_on_its_own_stops_its_run_only() -> None:
+    results = drive([twice(Flaky(False), 1.0), twice(Flaky(True), 1.0), twice(Flaky(False), 3.0)])
+    assert results[0] == 4.0 and results[2] == 12.0
+    assert isinstance(results[1], ValueError) and "this target broke" in str(results[1])
+
+
+def test_drive_passes_over_what_a_run_reports_between_its_calls() -> None:
+    def reporting(target: Doubler) -> Any:
+        y = yield Call(target, "scale", (1.0,))
+        got = yield ("report", y)  # a driver stepping the run by hand reads this; drive resumes with None
+        z = yield Call(target, "scale", (y,))
+        return z, got
+
+    assert drive([reporting(Doubler(3.0)), twice(Doubler(2.0), 1.0)]) == [(9.0, None), 4.0]
+
+
 def test_ctrl_c_checkpoints_every_run_of_a_batch_and_one_command_resumes_them(
     runner: CliRunner, nmpc_profile: Path, tmp_path: Path
 ) -> None:

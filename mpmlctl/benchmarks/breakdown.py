@@ -21,8 +21,8 @@ from mpmlctl.runs import RunFolder
 from mpmlctl.training import Trainer, build_loop
 
 PROFILES = ("coulomb-mpml", "sim-mpml")
-CALL_PARTS = {"step": "plant", "act": "nominal controller"}
-"""The parts the lock-step driver calls, by method name."""
+CALL_PARTS = {"plant": "plant", "controller": "nominal controller", "learner": "learner act"}
+"""The parts the lock-step driver calls, by the kind of plugin called."""
 
 
 class Stopwatch:
@@ -42,11 +42,12 @@ class Stopwatch:
 
 @contextmanager
 def _timed_driver(watch: Stopwatch) -> Iterator[None]:
-    """Time the driver's calls (plant steps, nominal actions) by the method they make."""
+    """Time the driver's calls (plant steps, nominal and learner actions) by the kind of plugin they call."""
     real = lockstep._execute
 
     def execute(calls: Sequence[Call]) -> list[Any]:
-        return watch.timed(CALL_PARTS.get(calls[0].method, calls[0].method), real)(calls)  # type: ignore[no-any-return]
+        kind = getattr(calls[0].guard, "kind", calls[0].method)
+        return watch.timed(CALL_PARTS.get(kind, kind), real)(calls)  # type: ignore[no-any-return]
 
     lockstep._execute = execute
     try:
@@ -69,7 +70,6 @@ def breakdown(name: str, episodes: int) -> dict[str, float]:
         loop.task.step = watch.timed("task (cost, switches, falls)", task_step)  # type: ignore[method-assign]
         if loop.learner is not None:
             learner = loop.learner
-            learner.act = watch.timed("learner act", learner.act)  # type: ignore[method-assign]
             learner.update = watch.timed("learner update", learner.update)  # type: ignore[method-assign]
         steps = 0
         start = time.perf_counter()
