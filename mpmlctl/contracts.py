@@ -2,7 +2,7 @@
 
 A plugin is a class with a ``Config`` class attribute (a pydantic model validating its profile
 section) and a constructor taking that config. The core only ever talks to plugins through the
-three protocols below; see ``docs/plugins.md``.
+three protocols below and the optional capabilities after them; see ``docs/plugins.md``.
 
 Joint order everywhere: (ankle, knee, hip, arm). Angles in rad, rates in rad/s, voltages in V.
 """
@@ -146,6 +146,31 @@ class Learner(Protocol):
     def snapshot(self) -> State: ...
 
     def restore(self, state: State) -> None: ...
+
+
+# --- optional capabilities ---------------------------------------------------------------------
+
+
+@runtime_checkable
+class SignalLearner(Protocol):
+    """A learner that lends its state layout, action bound and reward signal to an outside agent: the
+    Gymnasium environment (``mpmlctl.gym``) makes them its observation, action space and reward."""
+
+    action_limit: float
+    """Every action of the learner lies within +- this, V."""
+
+    def state_input(self, obs: Observation, h_ref: float) -> FloatArray:
+        """The vector the learner acts on, float64 of a fixed shape (n,)."""
+        ...
+
+    def state_bounds(self, h_low: float, h_high: float) -> tuple[FloatArray, FloatArray]:
+        """Lower and upper bound of each ``state_input`` entry (+-inf where nothing bounds it), given the
+        task's two setpoints (m)."""
+        ...
+
+    def reward(self, transition: Transition) -> float:
+        """The reward of one transition; it must not read ``next_action`` (the agent has not chosen it yet)."""
+        ...
 
 
 # --- optional batch extensions ------------------------------------------------------------------

@@ -93,6 +93,19 @@ class TileDpgLearner(ABC):
         temperature = obs.temperature if self._fixed_temperature is None else self._fixed_temperature
         return np.concatenate((obs.q, obs.qdot, (temperature, h_ref)))
 
+    def state_bounds(self, h_low: float, h_high: float) -> tuple[FloatArray, FloatArray]:
+        """Angles and rates are unbounded (a failing step may exceed any limit); the temperature is the
+        fixed input, or at least absolute zero; h_ref is one of the two setpoints."""
+        t_low, t_high = (-273.15, np.inf) if self._fixed_temperature is None else (self._fixed_temperature,) * 2
+        low = np.array([-np.inf] * 8 + [t_low, h_low])
+        high = np.array([np.inf] * 8 + [t_high, h_high])
+        return low, high
+
+    @property
+    def action_limit(self) -> float:
+        """Actions (V) lie within +- this: the core's action limit, 10.7745 V."""
+        return self.core.action_limit
+
     # --- the Learner protocol ------------------------------------------------------------------
 
     def reset(self) -> None:

@@ -17,7 +17,7 @@ from mpmlctl_plugins.learners.policy import GreedyPolicy
 from pydantic import ValidationError
 
 from mpmlctl.conformance import check_learner
-from mpmlctl.contracts import Observation, Transition
+from mpmlctl.contracts import Observation, SignalLearner, Transition
 from mpmlctl.errors import ActionError, RunError
 from mpmlctl.leo import params
 from mpmlctl.registry import load_plugin
@@ -127,6 +127,19 @@ def test_temperature_enters_the_state_only_when_asked() -> None:
         learner.update(Transition(hot, 0.28, a, ZERO, hot, 0.28, a, 0.0, -1.0, True))
     cold = observation(0, temperature=18.0)  # a different temperature tile: nothing learned there
     assert learner.act(hot, 0.28, ZERO, None).any() and not learner.act(cold, 0.28, ZERO, None).any()
+
+
+@pytest.mark.parametrize("use_temperature", [False, True])
+@pytest.mark.parametrize("cls", PLUGINS.values(), ids=PLUGINS.keys())
+def test_each_lends_its_state_bounds_and_action_limit_to_an_outside_agent(cls: type, use_temperature: bool) -> None:
+    learner = cls(cls.Config(use_temperature=use_temperature))
+    assert isinstance(learner, SignalLearner) and learner.action_limit == params.VOLTAGE_LIMIT
+    low, high = learner.state_bounds(params.H_LOW, params.H_HIGH)
+    for k, h_ref in ((0, params.H_LOW), (40, params.H_HIGH)):
+        state = learner.state_input(observation(k, temperature=61.0), h_ref)
+        assert state.shape == low.shape == high.shape == (10,) and np.all((low <= state) & (state <= high))
+    assert (low[9], high[9]) == (params.H_LOW, params.H_HIGH)
+    assert (low[8] == high[8] == 25.0) != use_temperature, "a fixed temperature input is one value"
 
 
 def test_same_seed_same_actions() -> None:
