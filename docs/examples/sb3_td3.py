@@ -59,8 +59,7 @@ class TestPairs(BaseCallback):
         self.started = time.monotonic()
 
     def test(self) -> None:
-        episodes = len(self.model.ep_info_buffer) if self.model.ep_info_buffer is not None else 0
-        rows = test_pair(self.model, self.test_env, self.num_timesteps, episodes)
+        rows = test_pair(self.model, self.test_env, self.num_timesteps, self.model._episode_num)
         self.rows.extend(rows)
         with (self.out / "metrics.csv").open("w", newline="", encoding="utf-8") as f:
             writer = csv.DictWriter(f, fieldnames=METRIC_COLUMNS)
