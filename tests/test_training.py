@@ -232,3 +232,18 @@ def test_a_stop_mid_run_keeps_the_run_and_says_how_to_resume(
     assert json.loads((run / "run.json").read_text())["status"] == "stopped"
     monkeypatch.setattr(Trainer, "learning_episode", real)
     assert runner.invoke(app, ["train", "--resume", str(run)]).exit_code == 0
+
+
+def test_a_learning_controllers_record_equals_its_rerun(
+    runner: CliRunner, write_profile: Callable[[str, str], Path], tmp_path: Path
+) -> None:
+    """eval --rerun restores what the controller learned; test episodes never change it."""
+    import json
+
+    run = train(runner, write_profile("learned-model", LEARNED_MODEL), tmp_path / "runs")
+    episodes = []
+    for extra in ([], ["--rerun"]):
+        result = runner.invoke(app, ["eval", str(run), "--json", *extra])
+        assert result.exit_code == 0, result.output
+        episodes.append([(e["switches"], e["cost_to_switch"]) for e in json.loads(result.stdout)["episodes"]])
+    assert episodes[0] == episodes[1]
