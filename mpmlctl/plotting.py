@@ -266,8 +266,12 @@ def draw_sample_efficiency(runs: list[PlotRun], references: list[Profile]) -> Fi
     fig, ax = plt.subplots(figsize=(10, 4.2), layout="constrained")
     for index, (name, members) in enumerate(sorted(groups.items())):
         series = [_series(rows, "squats", "sitting") for rows in members]
-        steps = functools.reduce(np.intersect1d, [s[0] for s in series])
-        mean, half = _band(np.array([s[1][np.isin(s[0], steps)] for s in series]))
+        # Runs test at different steps when their episodes end early: each run counts with its latest
+        # test pair at every step from the last run's first test on.
+        steps = np.unique(np.concatenate([s[0] for s in series]))
+        steps = steps[steps >= max(s[0][0] for s in series)]
+        latest = [s[1][np.searchsorted(s[0], steps, side="right") - 1] for s in series]
+        mean, half = _band(np.array(latest))
         runs_text = "1 run" if len(members) == 1 else f"{len(members)} runs"
         ax.plot(steps, mean, color=f"C{index}", marker="o" if len(steps) == 1 else None, label=f"{name} ({runs_text})")
         ax.fill_between(steps, np.maximum(mean - half, 0.0), mean + half, color=f"C{index}", alpha=0.25, linewidth=0)
