@@ -4,15 +4,13 @@ from __future__ import annotations
 
 import os
 import signal
-import subprocess
-import sys
-import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any, ClassVar
 
 import numpy as np
 import pytest
+from processes import start_with_checkpoints
 from typer.testing import CliRunner
 
 from mpmlctl.cli import app
@@ -62,22 +60,6 @@ def assert_same(a: Path, b: Path) -> None:
     assert metrics_a == metrics_b and episodes_a == episodes_b
     assert arrays_a.keys() == arrays_b.keys()
     assert all(np.array_equal(arrays_a[k], arrays_b[k]) for k in arrays_a), "learner or controller state differs"
-
-
-def batch_with_checkpoints(args: list[str], out: Path, checkpoints: int) -> subprocess.Popen[str]:
-    """``mpmlctl ARGS --out OUT`` in its own process, returned (still running) once ``checkpoints`` are on disk."""
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "mpmlctl", *args, "--out", str(out)],
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.PIPE,
-        text=True,
-    )
-    deadline = time.monotonic() + 300
-    while time.monotonic() < deadline and proc.poll() is None:
-        if len(list(out.rglob("checkpoints/0*/meta.json"))) >= checkpoints:
-            return proc
-        time.sleep(0.005)
-    raise AssertionError(f"the batch ended or stalled before its checkpoints: {proc.communicate()[1]}")
 
 
 def test_runs_of_different_lengths_in_one_batch_equal_each_run_alone(nmpc_profile: Path, tmp_path: Path) -> None:
@@ -140,7 +122,7 @@ def test_sigkilled_batch_resumes_to_the_uninterrupted_result(
     args = ["train", "--profile", str(nmpc_profile), "--steps", "400", "--seeds", "0-1"]
     assert runner.invoke(app, [*args, "--out", str(tmp_path / "ref")]).exit_code == 0
     out = tmp_path / "killed"
-    proc = batch_with_checkpoints(args, out, 2)
+    proc = start_with_checkpoints(args, out, 2)
     os.kill(proc.pid, signal.SIGKILL)
     proc.wait()
     runs = sorted((out / nmpc_profile.stem).iterdir())
@@ -223,7 +205,7 @@ def test_ctrl_c_checkpoints_every_run_of_a_batch_and_one_command_resumes_them(
     args = ["train", "--profile", str(nmpc_profile), "--steps", "400", "--seeds", "0-1"]
     assert runner.invoke(app, [*args, "--out", str(tmp_path / "ref")]).exit_code == 0
     out = tmp_path / "interrupted"
-    proc = batch_with_checkpoints(args, out, 1)
+    proc = start_with_checkpoints(args, out, 1)
     proc.send_signal(signal.SIGINT)
     _, stderr = proc.communicate(timeout=60)
     assert proc.returncode == 130, stderr

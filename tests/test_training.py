@@ -5,14 +5,13 @@ from __future__ import annotations
 import os
 import signal
 import subprocess
-import sys
-import time
 import zipfile
 from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 import pytest
+from processes import start_with_checkpoints
 from typer.testing import CliRunner
 
 from mpmlctl.cli import app
@@ -32,13 +31,7 @@ def train(runner: CliRunner, profile: Path, out: Path, *extra: str) -> Path:
 
 def start_and_wait_for_checkpoint(profile: Path, out: Path) -> subprocess.Popen[str]:
     """``mpmlctl train`` in its own process, returned once its first checkpoint is on disk."""
-    cmd = [sys.executable, "-m", "mpmlctl", "train", "--profile", str(profile), "--steps", str(STEPS),
-           "--seed", "3", "--out", str(out)]  # fmt: skip
-    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
-    deadline = time.monotonic() + 120
-    while time.monotonic() < deadline and proc.poll() is None and not any(out.rglob("checkpoints/0*/meta.json")):
-        time.sleep(0.005)
-    return proc
+    return start_with_checkpoints(["train", "--profile", str(profile), "--steps", str(STEPS), "--seed", "3"], out)
 
 
 def kill_and_resume(runner: CliRunner, profile: Path, out: Path) -> Path:
