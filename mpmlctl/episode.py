@@ -22,6 +22,7 @@ import numpy as np
 from mpmlctl.contracts import Controller, FloatArray, Learner, Observation, Plant, Transition
 from mpmlctl.errors import ActionError
 from mpmlctl.leo import params
+from mpmlctl.leo.actuation import applied_command
 from mpmlctl.leo.kinematics import root_height
 from mpmlctl.lockstep import Call, run_alone
 from mpmlctl.plugin_errors import PluginCall, checked_action, plugin_call
@@ -178,7 +179,7 @@ class Loop:
         result = EpisodeResult(pose, 0, 0, [], 0.0, 0.0, False, 0.0, 0.0, 0, 0, 0, 0, [] if record else None)
         pending: Transition | None = None
         for k in range(limit):
-            u = np.clip(u_nom + a, -params.VOLTAGE_LIMIT, params.VOLTAGE_LIMIT)
+            u = applied_command(u_nom, a)
             if not np.all(np.isfinite(u)):
                 raise ActionError(f"non-finite action at step {k}: nominal {u_nom}, learned {a}")
             next_obs: Observation = yield Call(plant, "step", (u,), self.guard("plant", "step"))

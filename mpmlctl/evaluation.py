@@ -25,7 +25,7 @@ from typing import Any
 import numpy as np
 
 from mpmlctl.contracts import State
-from mpmlctl.episode import TRAJECTORY_COLUMNS, EpisodeResult
+from mpmlctl.episode import TRAJECTORY_COLUMNS, EpisodeResult, Loop
 from mpmlctl.errors import RunError
 from mpmlctl.policy_file import Policy, install_policy, read_policy
 from mpmlctl.profiles import Profile, load_profile
@@ -210,6 +210,12 @@ class Source:
     """What a learning controller (``LearningController``) learned, for a run."""
 
 
+def restore_controller(loop: Loop, state: State | None) -> None:
+    """Give a controller that learns (``LearningController``) what its run learned; others keep their own."""
+    if loop.controller is not None and state and getattr(loop.controller, "learns", False):
+        loop.controller.restore(state)
+
+
 def last_checkpoint(path: Path) -> Checkpoint:
     """A run's final checkpoint, else its newest one (verified), holding at least one test pair."""
     ckpt = load_checkpoint(path / "final") if (path / "final").is_dir() else RunFolder(path).latest_checkpoint()
@@ -223,9 +229,7 @@ def resolve(spec: Spec) -> Source:
         path = Path(spec.target)
         ckpt = last_checkpoint(path)
         learner = {k[len(LEARNER_PREFIX) :]: v for k, v in ckpt.arrays.items() if k.startswith(LEARNER_PREFIX)}
-        controller = {
-            k[len(CONTROLLER_PREFIX) :]: v for k, v in ckpt.arrays.items() if k.startswith(CONTROLLER_PREFIX)
-        }
+        controller = {k[len(CONTROLLER_PREFIX) :]: v for k, v in ckpt.arrays.items() if k.startswith(CONTROLLER_PREFIX)}
         return Source(spec.target, RunFolder(path).profile(), learner_state=learner, controller_state=controller)
     if spec.kind == "policy":
         policy = read_policy(Path(spec.target))
@@ -264,8 +268,7 @@ def evaluate(spec: Spec, episodes: int = 1, save_dir: str | None = None) -> Eval
                 install_policy(loop.learner, source.policy)
             elif source.learner_state is not None:
                 loop.learner.restore(source.learner_state)
-        if getattr(loop.controller, "learns", False) and source.controller_state and loop.controller is not None:
-            loop.controller.restore(source.controller_state)
+        restore_controller(loop, source.controller_state)
         results = [
             loop.episode(pose, rng=None, learn=False, record=save_dir is not None)
             for _ in range(episodes)

@@ -31,7 +31,7 @@ from matplotlib.figure import Figure
 
 from mpmlctl.episode import TRAJECTORY_COLUMNS, EpisodeResult
 from mpmlctl.errors import RunError
-from mpmlctl.evaluation import Spec, ci95_half_width, is_dry_run, is_hardware, model_label, resolve
+from mpmlctl.evaluation import Spec, ci95_half_width, is_dry_run, is_hardware, model_label, resolve, restore_controller
 from mpmlctl.leo.friction import NoFriction
 from mpmlctl.profiles import PluginSection, Profile
 from mpmlctl.runs import RunFolder, read_csv
@@ -88,8 +88,7 @@ def _greedy(
     try:
         if loop.learner is not None and learner_state is not None:
             loop.learner.restore(learner_state)
-        if loop.controller is not None and controller_state and getattr(loop.controller, "learns", False):
-            loop.controller.restore(controller_state)
+        restore_controller(loop, controller_state)
         return loop.episode(pose, rng=None, learn=False, record=True)
     finally:
         loop.plant.close()

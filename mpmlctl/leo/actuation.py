@@ -6,6 +6,12 @@ import numpy as np
 
 from mpmlctl.contracts import FloatArray
 from mpmlctl.errors import ActionError
+from mpmlctl.leo.params import VOLTAGE_LIMIT
+
+
+def applied_command(u_nominal: FloatArray, action: FloatArray) -> FloatArray:
+    """What the core loop sends to the plant (V): nominal plus learned action, clipped to +-VOLTAGE_LIMIT."""
+    return np.clip(u_nominal + action, -VOLTAGE_LIMIT, VOLTAGE_LIMIT)
 
 
 def validate_action(u: object, limit: float) -> FloatArray:
@@ -34,5 +40,3 @@ def validate_pose(q: object) -> FloatArray:
     if a.shape != (4,) or not np.all(np.isfinite(a)):
         raise ActionError(f"reset pose must be 4 finite angles (ankle, knee, hip, arm) in rad, got {a.tolist()}")
     return a
-
-

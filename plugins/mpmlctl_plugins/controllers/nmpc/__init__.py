@@ -15,7 +15,7 @@ from pydantic import BaseModel
 
 from mpmlctl.contracts import FloatArray, Observation, State, Transition
 from mpmlctl.errors import ActionError, ConfigError
-from mpmlctl.leo import params
+from mpmlctl.leo.actuation import applied_command
 from mpmlctl_plugins.controllers.nmpc.config import NmpcConfig, Weights
 from mpmlctl_plugins.controllers.nmpc.disturbance import DisturbanceEstimator
 from mpmlctl_plugins.controllers.nmpc.rti import Rti, StepReport, iterate, views
@@ -72,7 +72,7 @@ class NmpcController:
         """Learned mode: learn the disturbance from a learning episode's step (the command that was applied)."""
         if self.disturbance is None or not self.learns or transition.failed:
             return
-        u = np.clip(transition.u_nominal + transition.action, -params.VOLTAGE_LIMIT, params.VOLTAGE_LIMIT)
+        u = applied_command(transition.u_nominal, transition.action)
         self.disturbance.observe(transition.obs.x, u, transition.next_obs.x)
         self.rti.model_params[:] = self.disturbance.params
 
