@@ -13,6 +13,7 @@ several cells into one process, trained in lock step (``mpmlctl.lockstep``):
 
 from __future__ import annotations
 
+import contextlib
 import itertools
 import json
 import subprocess
@@ -155,7 +156,7 @@ class Sweep:
                     f"{self.folder} holds a sweep of another mpmlctl version (format {found.get('format')},"
                     f" this one writes {FORMAT}); choose another --out"
                 )
-            if {k: v for k, v in found.items() if k != "cells"} != {k: v for k, v in wanted.items() if k != "cells"}:
+            if same_sweep_keys(found) != same_sweep_keys(wanted):
                 raise ConfigError(
                     f"{self.folder} holds a different sweep (profile, grid, seeds, steps or --set differ);"
                     " choose another --out or repeat the original command"
@@ -244,6 +245,16 @@ class Sweep:
             entry["attempts"] = int(entry.get("attempts", 0)) + (0 if state == "done" else 1)
         entry["error"] = error
         write_text(self.folder / "status.json", json.dumps(self.status, indent=2))
+
+
+def same_sweep_keys(manifest: dict[str, Any]) -> dict[str, Any]:
+    """What must match for a sweep to continue in a folder: everything but the cells, with the base profile
+    read again by today's plugins, so that a key added since (at its default, which changes nothing) does
+    not orphan a sweep that was started before it existed."""
+    keys = {k: v for k, v in manifest.items() if k != "cells"}
+    with contextlib.suppress(ConfigError, KeyError, TypeError):  # unreadable: it differs from any profile
+        keys["base"] = profile_from_dict(keys["base"], "base", "sweep.json").resolved()
+    return keys
 
 
 def load_status(folder: Path) -> dict[str, dict[str, Any]]:

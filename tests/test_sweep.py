@@ -146,6 +146,22 @@ def test_rerun_skips_completed_cells(local_sweep: Path, runner: CliRunner) -> No
     assert before == {p: p.stat().st_mtime_ns for p in local_sweep.glob("runs/*/*/final/meta.json")}
 
 
+def test_a_sweep_started_before_a_key_existed_resumes(local_sweep: Path, runner: CliRunner) -> None:
+    """A key added to a plugin's Config since the sweep began, at its default, changes nothing: the same
+    command continues the sweep (the manifest stores every key of the resolved profile)."""
+    manifest = local_sweep / "sweep.json"
+    stored = json.loads(manifest.read_text())
+    del stored["base"]["learner"]["failure_reward"]  # as if written before the key existed
+    manifest.write_text(json.dumps(stored))
+    profile = local_sweep.parent / "base.toml"
+    result = runner.invoke(app, ["sweep", "-p", str(profile), *GRID, "--out", str(local_sweep)])
+    assert result.exit_code == 0, result.output
+    stored["base"]["learner"]["failure_reward"] = -1000.0  # a stored value unlike the default still differs
+    manifest.write_text(json.dumps(stored))
+    result = runner.invoke(app, ["sweep", "-p", str(profile), *GRID, "--out", str(local_sweep)])
+    assert result.exit_code == 2 and "holds a different sweep" in result.stderr
+
+
 def test_different_grid_in_same_folder_is_refused(local_sweep: Path, runner: CliRunner) -> None:
     profile = local_sweep.parent / "base.toml"
     result = runner.invoke(
