@@ -97,6 +97,10 @@ class Evaluated:
     episodes: list[TestEpisode]
     recorded: bool = False
     """The episodes were read from the run's record, not run now."""
+    history: bool = False
+    """A run's learning history is known (its recorded test pairs): ``learned_at`` means something."""
+    learned_at: int | None = None
+    """Learning steps at the run's first recorded test pair with ``LEARNED_SQUATS`` in both episodes."""
 
     def per_pose(self, pose: int) -> list[TestEpisode]:
         return [e for e in self.episodes if e.pose == pose]
@@ -118,6 +122,18 @@ class Evaluated:
 
     def unreached(self, pose: int) -> bool:
         return any(not e.reached for e in self.per_pose(pose))
+
+
+LEARNED_SQUATS = 3.0
+"""The task done: 3 squats (6 switches) in a 10 s episode from either start pose, as in the paper."""
+
+
+def steps_to_learn(metrics: list[dict[str, Any]]) -> int | None:
+    """Learning steps at the first recorded test pair in which both greedy episodes make ``LEARNED_SQUATS``."""
+    for first, second in zip(metrics[::2], metrics[1::2], strict=False):
+        if min(int(first["switches"]), int(second["switches"])) / 2.0 >= LEARNED_SQUATS:
+            return int(first["step"])
+    return None
 
 
 def model_label(profile: Profile) -> str:
@@ -249,7 +265,10 @@ def recorded(path: Path) -> Evaluated:
     except (KeyError, ValueError) as exc:
         raise RunError(f"run '{path}': its metrics.csv holds no readable test pair ({exc})") from exc
     profile = RunFolder(path).profile()
-    return Evaluated(str(path), profile.name, model_label(profile), method_label(profile), episodes, recorded=True)
+    return Evaluated(
+        str(path), profile.name, model_label(profile), method_label(profile), episodes, recorded=True,
+        history=True, learned_at=steps_to_learn(ckpt.metrics),
+    )  # fmt: skip
 
 
 def evaluate(spec: Spec, episodes: int = 1, save_dir: str | None = None) -> Evaluated:
@@ -279,7 +298,10 @@ def evaluate(spec: Spec, episodes: int = 1, save_dir: str | None = None) -> Eval
     if save_dir is not None:
         save_trajectories(Path(save_dir), source.label, results)
     tests = [TestEpisode.from_result(r) for r in results]
-    return Evaluated(source.label, profile.name, model_label(profile), method_label(profile), tests)
+    evaluated = Evaluated(source.label, profile.name, model_label(profile), method_label(profile), tests)
+    if spec.kind == "run":
+        evaluated.history, evaluated.learned_at = True, steps_to_learn(last_checkpoint(Path(spec.target)).metrics)
+    return evaluated
 
 
 def save_trajectories(folder: Path, label: str, results: list[EpisodeResult]) -> None:
@@ -347,6 +369,19 @@ class TableRow:
     profile: str
     runs: int
     cells: dict[str, Cell]
+    squats_per_run: list[float]
+    """Each run's squats (mean of its greedy episodes), in the order the runs were given."""
+    learned_at: list[int | None] | None = None
+    """Each run's ``Evaluated.learned_at``; None when the row's sources have no learning history."""
+
+    @property
+    def learned(self) -> Cell:
+        """Steps to the first test pair with 3 squats over the runs that got there (``learned_runs`` of them)."""
+        return cell([float(s) for s in self.learned_at or [] if s is not None])
+
+    @property
+    def learned_runs(self) -> int:
+        return sum(s is not None for s in self.learned_at or [])
 
 
 MODEL_ORDER = ("idealized", "realistic", "thermal", "real robot")
@@ -364,7 +399,13 @@ def table(evaluated: list[Evaluated]) -> list[TableRow]:
         cells["L_u"].unreached = any(m.unreached(0) for m in members)
         cells["L_l"].unreached = any(m.unreached(1) for m in members)
         cells["E_u"].unreached, cells["E_l"].unreached = cells["L_u"].unreached, cells["L_l"].unreached
-        rows.append(TableRow(model, method, profile, len(members), cells))
+        history = all(m.history for m in members)
+        rows.append(
+            TableRow(
+                model, method, profile, len(members), cells, [m.value("squats") for m in members],
+                [m.learned_at for m in members] if history else None,
+            )
+        )  # fmt: skip
 
     def order(row: TableRow) -> tuple[int, int, str]:
         m = MODEL_ORDER.index(row.model) if row.model in MODEL_ORDER else len(MODEL_ORDER)
@@ -381,4 +422,9 @@ def row_dict(row: TableRow) -> dict[str, Any]:
         out[f"{key}_ci95"] = None if math.isnan(c.half_width) else c.half_width
         if key in ("L_u", "L_l"):
             out[f"{key}_reached"] = not c.unreached
+    out["squats_min"], out["squats_max"] = min(row.squats_per_run), max(row.squats_per_run)
+    learned = row.learned
+    out["steps_to_3_squats"] = None if math.isnan(learned.mean) else learned.mean
+    out["steps_to_3_squats_ci95"] = None if math.isnan(learned.half_width) else learned.half_width
+    out["runs_with_3_squats"] = None if row.learned_at is None else row.learned_runs
     return out

@@ -128,6 +128,43 @@ def _print_table(rows: list[TableRow], paper: bool, recorded: bool, dry_runs: li
         console.print(_dry_note(dry_runs))
 
 
+def _squats_of_runs(squats: list[float]) -> str:
+    """Each run's squats, most first, repeats counted: "3.0 x7, 2.5 x2, 1.0"."""
+    counts: dict[float, int] = {}
+    for value in sorted(squats, reverse=True):
+        counts[value] = counts.get(value, 0) + 1
+    return ", ".join(f"{value:.1f}" + (f" x{n}" if n > 1 else "") for value, n in counts.items())
+
+
+def _print_per_run(rows: list[TableRow]) -> None:
+    t = Table(title="Per run: final squats, and learning steps to the first test pair with 3 squats")
+    for name, justify in (("model", "left"), ("method", "left"), ("profile", "left"), ("runs", "right")):
+        t.add_column(name, justify=justify)  # type: ignore[arg-type]
+    t.add_column("squats of each run")
+    t.add_column("min", justify="right")
+    t.add_column("max", justify="right")
+    t.add_column("steps to 3 squats", justify="right")
+    t.add_column("runs there", justify="right")
+    for row in rows:
+        learned = row.learned
+        if row.learned_at is None:
+            steps, there = "-", "-"
+        else:
+            steps = "never" if math.isnan(learned.mean) else f"{learned.mean:,.0f}"
+            if not math.isnan(learned.half_width):
+                steps += f" ±{learned.half_width:,.0f}"
+            there = f"{row.learned_runs}/{row.runs}"
+        t.add_row(
+            row.model, row.method, row.profile, str(row.runs), _squats_of_runs(row.squats_per_run),
+            f"{min(row.squats_per_run):.1f}", f"{max(row.squats_per_run):.1f}", steps, there,
+        )  # fmt: skip
+    console.print(t)
+    console.print(
+        "steps to 3 squats: mean ± 95% CI over the runs that got there, from their recorded test pairs"
+        " (every test_every_episodes learning episodes); '-': no learning history (a profile or a policy)"
+    )
+
+
 def _dry_note(dry_runs: list[str]) -> str:
     return f"left out {len(dry_runs)} dry run(s), which have no results: {', '.join(dry_runs)}"
 
@@ -147,6 +184,9 @@ def eval_command(
     ),
     jobs: int = typer.Option(os.cpu_count() or 1, "--jobs", min=1, help="Parallel processes for independent runs."),
     paper: bool = typer.Option(False, "--paper", help="Show the paper's Table I values beside each row."),
+    per_run: bool = typer.Option(
+        False, "--per-run", help="Also show each row's runs: final squats, min, max, steps to 3 squats."
+    ),
     save_trajectories: Path | None = typer.Option(
         None, "--save-trajectories", help="Write each episode as CSV here (needs --rerun for runs)."
     ),
@@ -179,7 +219,15 @@ def eval_command(
     if json_out:
         print_json(
             {
-                "rows": [{**row_dict(r), **({"paper": _paper_values(r) or None} if paper else {})} for r in rows],
+                "rows": [
+                    {
+                        **row_dict(r),
+                        "squats_per_run": r.squats_per_run,
+                        "steps_to_3_squats_per_run": r.learned_at,
+                        **({"paper": _paper_values(r) or None} if paper else {}),
+                    }
+                    for r in rows
+                ],
                 "episodes": [
                     {
                         "source": e.label,
@@ -210,6 +258,8 @@ def eval_command(
             typer.echo(_dry_note(dry_runs), err=True)
     else:
         _print_table(rows, paper, bool(records), dry_runs)
+        if per_run:
+            _print_per_run(rows)
 
 
 @app.command("export")

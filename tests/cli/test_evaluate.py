@@ -209,3 +209,29 @@ def test_paper_values_are_in_the_json(runner: CliRunner) -> None:
     assert "paper" not in plain
     (thermal,) = eval_json(runner, "--profile", "sim-thermal-nmpc", "--paper")["rows"]
     assert thermal["paper"] is None  # the paper has no thermal row
+
+
+# -- the per-run view: each run's final squats and its steps to the first test pair with 3 squats ----------------
+
+
+def test_per_run_view_gives_each_runs_squats_and_its_steps_to_three_squats(
+    runner: CliRunner, fast_runs: Path, tmp_path: Path
+) -> None:
+    """The idealized model's NMPC squats 3 times from the first test on (MPML starts at zero); the fast DPG
+    runs never do. A profile has no learning history."""
+    args = ["train", "-p", "ideal-mpml", "--steps", "333", "--set", "training.test_every_episodes=1"]
+    assert runner.invoke(app, [*args, "--out", str(tmp_path)]).exit_code == 0
+    data = eval_json(runner, str(tmp_path), str(fast_runs), "--profile", "ideal-nmpc")
+    rows = {r["profile"]: r for r in data["rows"]}
+    assert rows["ideal-mpml"]["steps_to_3_squats_per_run"] == [333] and rows["ideal-mpml"]["runs_with_3_squats"] == 1
+    assert rows["ideal-mpml"]["squats_per_run"] == [3.0] and rows["ideal-mpml"]["squats_min"] == 3.0
+    fast = rows["fast"]
+    assert fast["steps_to_3_squats_per_run"] == [None, None] and fast["steps_to_3_squats"] is None
+    mean_of_pairs = [np.mean([e["switches"] / 2 for e in data["episodes"] if e["source"] == s]) for s in
+                     sorted(str(p) for p in (fast_runs / "fast").iterdir())]  # fmt: skip
+    assert sorted(fast["squats_per_run"]) == sorted(mean_of_pairs)
+    assert rows["ideal-nmpc"]["steps_to_3_squats_per_run"] is None and rows["ideal-nmpc"]["runs_with_3_squats"] is None
+    text = " ".join(
+        runner.invoke(app, ["eval", str(tmp_path), str(fast_runs), "--per-run", "--jobs", "1"]).stdout.split()
+    )
+    assert "│ 333 │ 1/1 │" in text and "│ never │ 0/2 │" in text

@@ -1,0 +1,22 @@
+"""Evaluation helpers: when a run first did the task."""
+
+from __future__ import annotations
+
+from typing import Any
+
+from mpmlctl.evaluation import steps_to_learn
+
+
+def pair(step: int, sitting: int, standing: int) -> list[dict[str, Any]]:
+    return [
+        {"step": step, "pose": "sitting", "switches": sitting},
+        {"step": step, "pose": "standing", "switches": standing},
+    ]
+
+
+def test_the_first_pair_with_three_squats_in_both_episodes_counts() -> None:
+    metrics = pair(1000, 6, 5) + pair(2000, 4, 7) + pair(3000, 6, 6) + pair(4000, 2, 2) + pair(5000, 8, 6)
+    assert steps_to_learn(metrics) == 3000  # one episode short of 6 switches is not the task done
+    assert steps_to_learn(pair(1000, 5, 9) + pair(2000, 0, 0)) is None
+    assert steps_to_learn([]) is None
+    assert steps_to_learn(pair(1000, 6, 6)[:1]) is None  # a lone first half of a pair is no pair
