@@ -167,7 +167,8 @@ def draw_learning_curves(runs: list[PlotRun]) -> Figure | None:
         ax.grid(alpha=0.3)
         if key in COUNTS:
             count_axis(ax)
-    fig.legend(*axes[0].get_legend_handles_labels(), loc="outside right upper", fontsize=8)
+    handles = axes[0].get_legend_handles_labels()
+    fig.legend(*handles, loc="outside lower center", ncols=min(len(handles[0]), 3), fontsize=8)
     fig.suptitle(
         "Greedy test episodes: mean over runs, band 95% CI where a profile has 2+ runs\n"
         "(dashed: nominal controller alone on the same plant; none for hardware runs)",
