@@ -129,11 +129,11 @@ def _print_table(rows: list[TableRow], paper: bool, recorded: bool, dry_runs: li
 
 
 def _squats_of_runs(squats: list[float]) -> str:
-    """Each run's squats, most first, repeats counted: "3.0 x7, 2.5 x2, 1.0"."""
+    """Each run's squats, most first, repeats counted: "3 x7, 2.75 x2, 1" (squats come in quarters)."""
     counts: dict[float, int] = {}
     for value in sorted(squats, reverse=True):
         counts[value] = counts.get(value, 0) + 1
-    return ", ".join(f"{value:.1f}" + (f" x{n}" if n > 1 else "") for value, n in counts.items())
+    return ", ".join(f"{value:.4g}" + (f" x{n}" if n > 1 else "") for value, n in counts.items())
 
 
 def _print_per_run(rows: list[TableRow]) -> None:
@@ -156,7 +156,7 @@ def _print_per_run(rows: list[TableRow]) -> None:
             there = f"{row.learned_runs}/{row.runs}"
         t.add_row(
             row.model, row.method, row.profile, str(row.runs), _squats_of_runs(row.squats_per_run),
-            f"{min(row.squats_per_run):.1f}", f"{max(row.squats_per_run):.1f}", steps, there,
+            f"{min(row.squats_per_run):.4g}", f"{max(row.squats_per_run):.4g}", steps, there,
         )  # fmt: skip
     console.print(t)
     console.print(
