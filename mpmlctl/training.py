@@ -265,7 +265,9 @@ def train_together(
         return drive(runs)
     except KeyboardInterrupt:
         for trainer in trainers:
-            if trainer.boundary is not None and not trainer.done:
+            if trainer.boundary is None:  # interrupted before it began: the checkpoint it resumed from stands
+                trainer.saved_steps = trainer.steps
+            elif not trainer.done:
                 trainer.saved_steps = trainer.boundary.steps
                 try:
                     trainer.save(trainer.boundary)

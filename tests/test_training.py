@@ -15,7 +15,9 @@ from processes import start_with_checkpoints
 from typer.testing import CliRunner
 
 from mpmlctl.cli import app
-from mpmlctl.runs import load_checkpoint
+from mpmlctl.profiles import load_profile
+from mpmlctl.runs import RunFolder, load_checkpoint
+from mpmlctl.training import Trainer, build_loop, train_together
 
 STEPS = 600
 
@@ -240,3 +242,25 @@ def test_a_learning_controllers_record_equals_its_rerun(
         assert result.exit_code == 0, result.output
         episodes.append([(e["switches"], e["cost_to_switch"]) for e in json.loads(result.stdout)["episodes"]])
     assert episodes[0] == episodes[1]
+
+
+def test_an_interrupt_before_a_batch_run_began_reports_the_checkpoint_it_resumed_from(
+    fast_profile: Path, tmp_path: Path
+) -> None:
+    """The interrupt message names each run's saved step: for a run whose turn had not come yet, the step of
+    the checkpoint it was resumed from (it was reported as 0)."""
+    profile = load_profile(str(fast_profile))
+    trainers = []
+    for seed in (0, 1):
+        run = RunFolder.create(tmp_path / f"s{seed}", profile.to_toml(), {"profile": profile.name, "seed": seed})
+        trainers.append(Trainer(profile, build_loop(profile), run, seed=seed, total_steps=STEPS))
+    trainers[1].steps = 240  # as restored from a checkpoint at step 240
+
+    def interrupted(q0: np.ndarray) -> None:
+        raise KeyboardInterrupt
+
+    trainers[0].loop.plant.reset = interrupted  # type: ignore[method-assign]
+    with pytest.raises(KeyboardInterrupt):
+        train_together(trainers, [None, None])
+    assert [t.saved_steps for t in trainers] == [0, 240]
+    assert trainers[1].boundary is None  # nothing of it ran, so nothing of it was written
