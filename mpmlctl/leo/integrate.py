@@ -2,7 +2,21 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 import casadi as ca
+
+
+def n_params(rhs: ca.Function) -> int:
+    """Length of the model parameter p of ``rhs(x, u[, p])``: 0 for the plain model ``rhs(x, u)``."""
+    return rhs.size1_in(2) if rhs.n_in() > 2 else 0
+
+
+def param_symbols(rhs: ca.Function, sym: Any = ca.SX, name: str = "p") -> list[Any]:
+    """``[p]``, a ``sym`` (``ca.SX`` or ``ca.MX``) of the length of ``rhs``'s parameter, or ``[]`` for the
+    plain model: spliced as ``*p`` into the calls and inputs that carry it."""
+    n = n_params(rhs)
+    return [sym.sym(name, n)] if n else []
 
 
 def rk4_control_step(rhs: ca.Function, period: float, substeps: int, name: str = "rk4") -> ca.Function:
@@ -42,16 +56,15 @@ def rk4_sensitivities(
     if substeps < 1 or period <= 0.0:
         raise ValueError(f"need substeps >= 1 and period > 0, got {substeps} and {period}")
     nx, nu = rhs.size1_in(0), rhs.size1_in(1)
-    n_p = rhs.size1_in(2) if rhs.n_in() > 2 else 0
     xs = ca.SX.sym("x", nx)
     us = ca.SX.sym("u", nu)
-    ps = [ca.SX.sym("p", n_p)] if n_p else []
+    ps = param_symbols(rhs)
     fx = rhs(xs, us, *ps)
     jac = ca.Function("rhs_jac", [xs, us, *ps], [fx, ca.jacobian(fx, ca.vertcat(xs, us))])
     h = period / substeps
     x = ca.MX.sym("x", nx)
     u = ca.MX.sym("u", nu)
-    p = [ca.MX.sym("p", n_p)] if n_p else []
+    p = param_symbols(rhs, ca.MX)
     S = ca.horzcat(ca.MX.eye(nx), ca.MX.zeros(nx, nu)) if wrt_state else ca.MX.zeros(nx, nu)
     E = ca.horzcat(ca.MX.zeros(nu, nx), ca.MX.eye(nu)) if wrt_state else ca.MX.eye(nu)
     xk = x

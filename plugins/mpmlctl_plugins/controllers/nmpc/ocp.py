@@ -20,7 +20,7 @@ import numpy as np
 
 from mpmlctl.leo import kinematics as kin
 from mpmlctl.leo import params
-from mpmlctl.leo.integrate import rk4_control_step, rk4_sensitivities
+from mpmlctl.leo.integrate import n_params, param_symbols, rk4_control_step, rk4_sensitivities
 from mpmlctl_plugins.controllers.nmpc.config import NmpcConfig
 
 NX, NU, NQ = 8, 4, 4
@@ -66,16 +66,11 @@ def constraint_bounds(cfg: NmpcConfig) -> tuple[np.ndarray, np.ndarray]:
     return lower, upper
 
 
-def n_params(rhs: ca.Function) -> int:
-    """Length of the model parameter p of ``rhs(x, u[, p])``: 0 for the plain model ``rhs(x, u)``."""
-    return rhs.size1_in(2) if rhs.n_in() > 2 else 0
-
-
 def _acceleration_jacobian(rhs: ca.Function) -> ca.Function:
     """``acc(x, u[, p]) -> (qddot, d qddot / d(x, u))`` from the right-hand side (rows 4..7 of f)."""
     x = ca.SX.sym("x", NX)
     u = ca.SX.sym("u", NU)
-    extra = [ca.SX.sym("p", n_params(rhs))] if n_params(rhs) else []
+    extra = param_symbols(rhs)
     a = rhs(x, u, *extra)[NQ:]
     return ca.Function("acc", [x, u, *extra], [a, ca.jacobian(a, ca.vertcat(x, u))])
 
@@ -125,7 +120,7 @@ def _radau_interval(rhs: ca.Function, cfg: NmpcConfig, sensitivities: bool = Tru
     acc = _acceleration_jacobian(rhs)
     xs = ca.SX.sym("x", NX)
     us = ca.SX.sym("u", NU)
-    ps = [ca.SX.sym("p", n_params(rhs))] if n_params(rhs) else []
+    ps = param_symbols(rhs)
     # Value only: a call computes every output, so the Newton iterations must not call ``acc``.
     acc_value = ca.Function("acc_value", [xs, us, *ps], [rhs(xs, us, *ps)[NQ:]])
     lu = _lu_factor(NQ * s)
@@ -134,7 +129,7 @@ def _radau_interval(rhs: ca.Function, cfg: NmpcConfig, sensitivities: bool = Tru
     h = cfg.interval_s / cfg.integrator_steps
     x = ca.MX.sym("x", NX)
     u = ca.MX.sym("u", NU)
-    p = [ca.MX.sym("p", n_params(rhs))] if n_params(rhs) else []  # constant over the interval
+    p = param_symbols(rhs, ca.MX)  # constant over the interval
     q, v = x[:NQ], x[NQ:]
     S = ca.horzcat(ca.MX.eye(NX), ca.MX.zeros(NX, NU))
     E = ca.horzcat(ca.MX.zeros(NU, NX), ca.MX.eye(NU))
@@ -230,7 +225,7 @@ def linearization(rhs: ca.Function, cfg: NmpcConfig) -> ca.Function:
     X = ca.MX.sym("X", NX, n + 1)
     U = ca.MX.sym("U", NU, n)
     href = ca.MX.sym("h_ref")
-    P = [ca.MX.sym("P", n_params(rhs))] if n_params(rhs) else []  # the model parameter, one for the horizon
+    P = param_symbols(rhs, ca.MX, "P")  # the model parameter, one for the horizon
     Xn, sens = interval_function(rhs, cfg).map(n)(X[:, :n], U, *[ca.repmat(p, 1, n) for p in P])
     gaps = Xn - X[:, 1:]
     m = NX + NU

@@ -19,6 +19,7 @@ import numpy as np
 
 from mpmlctl.contracts import FloatArray, State
 from mpmlctl.leo.dynamics import leo_rhs
+from mpmlctl.leo.integrate import n_params
 from mpmlctl_plugins.controllers.nmpc import ocp
 from mpmlctl_plugins.controllers.nmpc.codegen import Batched
 from mpmlctl_plugins.controllers.nmpc.config import NmpcConfig
@@ -153,7 +154,7 @@ class Rti:
         X, U, u_prev = views(cfg, self.plan[None])
         self.X, self.U, self.u_prev = X[0], U[0], u_prev[0]
         self.theta = cfg.control_period / cfg.interval_s if cfg.shift == "interpolate" else 0.0
-        self.model_params = np.zeros(ocp.n_params(self.rhs))
+        self.model_params = np.zeros(n_params(self.rhs))
         """The model parameter p of ``rhs(x, u, p)`` for the next iterations (empty for ``rhs(x, u)``)."""
 
     def initialize(self, x0: FloatArray) -> None:
