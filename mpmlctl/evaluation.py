@@ -125,7 +125,7 @@ class Evaluated:
 
 
 LEARNED_SQUATS = 3.0
-"""The task done: 3 squats (6 switches) in a 10 s episode from either start pose, as in the paper."""
+"""The task done: 3 squats (6 switches) in a 15 s episode from either start pose, as in the paper."""
 
 
 def steps_to_learn(metrics: list[dict[str, Any]]) -> int | None:
@@ -224,6 +224,8 @@ class Source:
     policy: Policy | None = None
     controller_state: State | None = None
     """What a learning controller (``LearningController``) learned, for a run."""
+    metrics: list[dict[str, Any]] | None = None
+    """A run's recorded test episodes (its learning history); None for a policy or a profile."""
 
 
 def restore_controller(loop: Loop, state: State | None) -> None:
@@ -246,7 +248,10 @@ def resolve(spec: Spec) -> Source:
         ckpt = last_checkpoint(path)
         learner = {k[len(LEARNER_PREFIX) :]: v for k, v in ckpt.arrays.items() if k.startswith(LEARNER_PREFIX)}
         controller = {k[len(CONTROLLER_PREFIX) :]: v for k, v in ckpt.arrays.items() if k.startswith(CONTROLLER_PREFIX)}
-        return Source(spec.target, RunFolder(path).profile(), learner_state=learner, controller_state=controller)
+        return Source(
+            spec.target, RunFolder(path).profile(), learner_state=learner, controller_state=controller,
+            metrics=ckpt.metrics,
+        )  # fmt: skip
     if spec.kind == "policy":
         policy = read_policy(Path(spec.target))
         return Source(spec.target, policy.profile, policy=policy)
@@ -299,8 +304,8 @@ def evaluate(spec: Spec, episodes: int = 1, save_dir: str | None = None) -> Eval
         save_trajectories(Path(save_dir), source.label, results)
     tests = [TestEpisode.from_result(r) for r in results]
     evaluated = Evaluated(source.label, profile.name, model_label(profile), method_label(profile), tests)
-    if spec.kind == "run":
-        evaluated.history, evaluated.learned_at = True, steps_to_learn(last_checkpoint(Path(spec.target)).metrics)
+    if source.metrics is not None:
+        evaluated.history, evaluated.learned_at = True, steps_to_learn(source.metrics)
     return evaluated
 
 

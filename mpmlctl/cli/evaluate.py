@@ -138,8 +138,10 @@ def _squats_of_runs(squats: list[float]) -> str:
 
 def _print_per_run(rows: list[TableRow]) -> None:
     t = Table(title="Per run: final squats, and learning steps to the first test pair with 3 squats")
-    for name, justify in (("model", "left"), ("method", "left"), ("profile", "left"), ("runs", "right")):
-        t.add_column(name, justify=justify)  # type: ignore[arg-type]
+    t.add_column("model")
+    t.add_column("method")
+    t.add_column("profile")
+    t.add_column("runs", justify="right")
     t.add_column("squats of each run")
     t.add_column("min", justify="right")
     t.add_column("max", justify="right")
