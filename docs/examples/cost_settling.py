@@ -23,6 +23,8 @@ COSTS = (("L_u", "sitting"), ("L_l", "standing"))
 
 def settled_at(rows: list[dict[str, str]], key: str, pose: str, final: float | None, tolerance: float) -> int | None:
     tests = [r for r in rows if r["pose"] == pose]
+    if not tests:  # a run that has not tested yet has not settled
+        return None
     target = float(tests[-1][key]) if final is None else final
     return next((int(r["step"]) for r in tests if float(r[key]) <= target * (1 + tolerance)), None)
 

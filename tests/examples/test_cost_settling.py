@@ -26,3 +26,4 @@ def test_settling_is_the_first_test_within_the_tolerance_of_the_final_cost() -> 
     assert cost_settling.settled_at(rows, "L_l", "standing", None, 0.05) == 300
     assert cost_settling.settled_at(rows, "L_u", "sitting", 0.5, 0.05) is None  # a final it never reached
     assert cost_settling.settled_at(rows, "L_u", "sitting", 0.5, 0.3) == 200
+    assert cost_settling.settled_at([], "L_u", "sitting", None, 0.05) is None  # no test yet
