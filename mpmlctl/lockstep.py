@@ -19,6 +19,8 @@ from contextlib import AbstractContextManager, nullcontext
 from dataclasses import dataclass
 from typing import Any, TypeVar
 
+from mpmlctl import interrupts
+
 T = TypeVar("T")
 _UNGUARDED: AbstractContextManager[None] = nullcontext()
 
@@ -75,8 +77,9 @@ def drive(runs: Sequence[Steps[T]]) -> list[T | Exception]:
     """Advance every run to its end; a run that raises an ``Exception`` is dropped with it as its result.
 
     A ``BaseException`` that is not an ``Exception`` (KeyboardInterrupt, SystemExit) stops every run and
-    propagates. An error raised by a batch call is thrown into each run of that batch; an error of a
-    call made on its own, into its run only.
+    propagates; a signal is raised between two rounds (``mpmlctl.interrupts.deferred``). An error raised
+    by a batch call is thrown into each run of that batch; an error of a call made on its own, into its
+    run only.
     """
     results: list[T | Exception | None] = [None] * len(runs)
     pending: dict[int, Call] = {}
@@ -94,24 +97,26 @@ def drive(runs: Sequence[Steps[T]]) -> list[T | Exception]:
             pending.pop(i, None)
             results[i] = exc
 
-    for i in range(len(runs)):
-        advance(i)
-    while pending:
-        groups: dict[tuple[type, str], list[int]] = {}
-        for i, call in pending.items():
-            groups.setdefault((type(call.target), call.method), []).append(i)
-        for members in groups.values():
-            try:
-                values = _execute([pending[i] for i in members])
-            except Exception as exc:
-                for i in members:
-                    advance(i, error=exc)
-                continue
-            for i, value in zip(members, values, strict=True):
-                if isinstance(value, _Raised):
-                    advance(i, error=value.error)
-                else:
-                    advance(i, value)
+    with interrupts.deferred():
+        for i in range(len(runs)):
+            advance(i)
+        while pending:
+            interrupts.raise_pending()
+            groups: dict[tuple[type, str], list[int]] = {}
+            for i, call in pending.items():
+                groups.setdefault((type(call.target), call.method), []).append(i)
+            for members in groups.values():
+                try:
+                    values = _execute([pending[i] for i in members])
+                except Exception as exc:
+                    for i in members:
+                        advance(i, error=exc)
+                    continue
+                for i, value in zip(members, values, strict=True):
+                    if isinstance(value, _Raised):
+                        advance(i, error=value.error)
+                    else:
+                        advance(i, value)
     return results  # type: ignore[return-value]
 
 

@@ -2,22 +2,19 @@
 
 from __future__ import annotations
 
-import contextlib
 import functools
 import json
 import logging
 import os
-import signal
 import sys
-import threading
-from collections.abc import Callable, Iterator
-from types import FrameType
+from collections.abc import Callable
 from typing import Any, ParamSpec, TypeVar
 
 import typer
 from rich.console import Console
 
 from mpmlctl.errors import MpmlError
+from mpmlctl.interrupts import interrupt_exit_code, interrupting_signal, signals_interrupt
 
 app = typer.Typer(
     name="mpmlctl",
@@ -35,51 +32,6 @@ JSON_OPTION = typer.Option(False, "--json", help="Print machine-readable JSON in
 SET_OPTION = typer.Option(
     [], "--set", help="Override a profile field: section.key=value (repeatable).", show_default=False
 )
-
-
-INTERRUPTING = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
-"""Ctrl-C, ``kill``/systemd/Ray, and a closed terminal."""
-
-
-class Interrupted(KeyboardInterrupt):
-    """One of INTERRUPTING, raised as a KeyboardInterrupt so that every interrupt path runs unchanged:
-    training saves its checkpoint, ``finally: plant.close()`` switches torque off."""
-
-    def __init__(self, signum: int) -> None:
-        super().__init__(signal.Signals(signum).name)
-        self.signum = signum
-
-
-def interrupting_signal(exc: KeyboardInterrupt) -> signal.Signals:
-    """The signal behind ``exc`` (SIGINT for a plain KeyboardInterrupt)."""
-    return signal.Signals(exc.signum) if isinstance(exc, Interrupted) else signal.SIGINT
-
-
-def interrupt_exit_code(exc: KeyboardInterrupt) -> int:
-    """128 + the signal's number, the shell's convention: 130 for SIGINT, 143 for SIGTERM, 129 for SIGHUP."""
-    return 128 + interrupting_signal(exc)
-
-
-@contextlib.contextmanager
-def signals_interrupt() -> Iterator[None]:
-    """While active, each of INTERRUPTING that is not ignored raises Interrupted (main thread only)."""
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-
-    def interrupt(signum: int, frame: FrameType | None) -> None:
-        raise Interrupted(signum)
-
-    previous = {
-        signum: signal.signal(signum, interrupt)
-        for signum in INTERRUPTING
-        if signal.getsignal(signum) is not signal.SIG_IGN  # nohup: a closed terminal must not stop the run
-    }
-    try:
-        yield
-    finally:
-        for signum, handler in previous.items():
-            signal.signal(signum, handler)
 
 
 class _StderrLog(logging.Handler):

@@ -17,9 +17,10 @@ import typer
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TaskProgressColumn, TextColumn, TimeRemainingColumn
 from rich.table import Table
 
-from mpmlctl.cli.app import SET_OPTION, app, command, console, interrupt_exit_code
+from mpmlctl.cli.app import SET_OPTION, app, command, console
 from mpmlctl.episode import Loop
 from mpmlctl.errors import ConfigError, MpmlError, RunError
+from mpmlctl.interrupts import interrupt_exit_code
 from mpmlctl.profiles import Profile, learns, load_profile
 from mpmlctl.registry import plugin_versions
 from mpmlctl.runs import (
@@ -311,6 +312,8 @@ def _train(trainers: list[Trainer], progress: list[Path | None]) -> list[Checkpo
             return train_together(trainers, callbacks)
         except KeyboardInterrupt as exc:
             unfinished = [t for t in trainers if not t.done]
+            if not unfinished:  # the signal came after the last step: every run is finished and saved
+                raise
             for trainer in unfinished:
                 trainer.run.update_info(status="interrupted")
             bar.stop()

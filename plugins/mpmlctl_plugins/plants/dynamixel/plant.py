@@ -46,6 +46,7 @@ from typing import ClassVar
 
 import numpy as np
 
+from mpmlctl import interrupts
 from mpmlctl.contracts import FloatArray, Observation, State
 from mpmlctl.errors import HardwareError, RunError
 from mpmlctl_plugins.plants.dynamixel import control_table as ct
@@ -351,6 +352,13 @@ class DynamixelPlant:
         target = np.asarray(q, dtype=np.float64)
         if target.shape != (4,) or not np.all(np.isfinite(target)):
             raise HardwareError(f"reset pose must be 4 finite angles (ankle, knee, hip, arm), got {q!r}")
+        with interrupts.immediate():  # seconds long: a signal must not wait for the pose or the operator
+            reading = self._reach(target)
+        self._period = 0
+        self._deadline = reading.time + self.dt
+        return self._observe(reading)
+
+    def _reach(self, target: FloatArray) -> Reading:
         try:
             if self.config.dry_run:
                 log.info("dry run: would switch torque on and drive to q = %s rad", np.round(target, 3).tolist())
@@ -369,9 +377,7 @@ class DynamixelPlant:
             raise self._fail(f"servo bus failed ({exc})") from exc
         finally:
             self._resetting = False
-        self._period = 0
-        self._deadline = reading.time + self.dt
-        return self._observe(reading)
+        return reading
 
     def _drive_to(self, target: FloatArray) -> Reading:
         c = self.config

@@ -13,6 +13,7 @@ from dxl_emulated import STANDING, Hold, Launcher, fast_config
 from mpmlctl_plugins.plants.dynamixel import DynamixelPlant
 
 from mpmlctl.errors import HardwareError
+from mpmlctl.interrupts import Interrupted, deferred, signals_interrupt
 
 
 @pytest.mark.parametrize(
@@ -177,3 +178,19 @@ def test_a_pause_longer_than_the_bus_watchdog_is_recovered_before_commanding(lau
         plant.step(np.array([1.0, 0.0, 0.0, 0.0]))
         assert emu.ask("get", 1, "bus_watchdog") == 3  # cleared and re-armed before the command
         assert emu.ask("get", 1, "goal_pwm") == round(1.0 / 12.0 * 885)
+
+
+def test_a_signal_at_the_operator_prompt_stops_at_once_while_lock_step_defers_signals(launch: Launcher) -> None:
+    emu = launch()
+    waited: list[str] = []
+
+    def operator_who_never_answers(q: object) -> None:
+        time.sleep(5.0)
+        waited.append("the whole prompt")
+
+    config = fast_config(emu.port, reset_mode="prompt")
+    with signals_interrupt(), deferred(), pytest.raises(Interrupted), DynamixelPlant(config) as plant:
+        plant.operator_prompt = operator_who_never_answers
+        threading.Timer(0.3, os.kill, (os.getpid(), signal.SIGINT)).start()
+        plant.reset(STANDING)
+    assert waited == [] and not any(emu.torque().values())
