@@ -158,8 +158,13 @@ class Sweep:
                 )
             if same_sweep_keys(found) != same_sweep_keys(wanted):
                 raise ConfigError(
-                    f"{self.folder} holds a different sweep (profile, grid, seeds, steps or --set differ);"
+                    f"{self.folder} holds a different sweep (profile, grid, seeds or --set differ);"
                     " choose another --out or repeat the original command"
+                )
+            if int(found.get("steps", 0)) > self.steps:
+                raise ConfigError(
+                    f"{self.folder} holds a sweep of {found['steps']} steps per cell; --steps can extend it"
+                    f" but not shorten it: give --steps {found['steps']} or more"
                 )
         (self.folder / "profiles").mkdir(parents=True, exist_ok=True)
         for path, text in profiles.items():
@@ -168,7 +173,12 @@ class Sweep:
         self.status = load_status(self.folder)
 
     def done(self, cell: Cell) -> bool:
-        return (self.run_dir(cell) / "final" / "meta.json").is_file()
+        """Its final checkpoint holds this sweep's steps (fewer: the sweep was extended since)."""
+        try:
+            meta = json.loads((self.run_dir(cell) / "final" / "meta.json").read_text(encoding="utf-8"))
+            return int(meta["steps"]) >= self.steps
+        except (OSError, ValueError, KeyError, TypeError):
+            return False
 
     def started(self, cell: Cell) -> bool:
         return (self.run_dir(cell) / "run.json").is_file()
@@ -181,7 +191,7 @@ class Sweep:
         run = self.run_dir(cell, root)
         tail = ["--progress-file", str(self.progress_path(cell, root))]
         if self.started(cell):
-            return [sys.executable, "-m", "mpmlctl", "train", "--resume", str(run), *tail]
+            return [sys.executable, "-m", "mpmlctl", "train", "--resume", str(run), "--steps", str(self.steps), *tail]
         return [
             sys.executable,
             "-m",
@@ -248,10 +258,11 @@ class Sweep:
 
 
 def same_sweep_keys(manifest: dict[str, Any]) -> dict[str, Any]:
-    """What must match for a sweep to continue in a folder: everything but the cells, with the base profile
+    """What must match for a sweep to continue in a folder: everything but the cells and the steps (a larger
+    --steps extends every cell; ``Sweep.prepare`` refuses a smaller one), with the base profile
     read again by today's plugins, so that a key added since (at its default, which changes nothing) does
     not orphan a sweep that was started before it existed."""
-    keys = {k: v for k, v in manifest.items() if k != "cells"}
+    keys = {k: v for k, v in manifest.items() if k not in ("cells", "steps")}
     with contextlib.suppress(ConfigError, KeyError, TypeError):  # unreadable: it differs from any profile
         keys["base"] = profile_from_dict(keys["base"], "base", "sweep.json").resolved()
     return keys

@@ -150,16 +150,46 @@ def test_a_sweep_started_before_a_key_existed_resumes(local_sweep: Path, runner:
     """A key added to a plugin's Config since the sweep began, at its default, changes nothing: the same
     command continues the sweep (the manifest stores every key of the resolved profile)."""
     manifest = local_sweep / "sweep.json"
-    stored = json.loads(manifest.read_text())
-    del stored["base"]["learner"]["failure_reward"]  # as if written before the key existed
-    manifest.write_text(json.dumps(stored))
+    original = manifest.read_text()
+    stored = json.loads(original)
     profile = local_sweep.parent / "base.toml"
-    result = runner.invoke(app, ["sweep", "-p", str(profile), *GRID, "--out", str(local_sweep)])
+    try:
+        del stored["base"]["learner"]["failure_reward"]  # as if written before the key existed
+        manifest.write_text(json.dumps(stored))
+        result = runner.invoke(app, ["sweep", "-p", str(profile), *GRID, "--out", str(local_sweep)])
+        assert result.exit_code == 0, result.output
+        stored["base"]["learner"]["failure_reward"] = -1000.0  # a stored value unlike the default still differs
+        manifest.write_text(json.dumps(stored))
+        result = runner.invoke(app, ["sweep", "-p", str(profile), *GRID, "--out", str(local_sweep)])
+        assert result.exit_code == 2 and "holds a different sweep" in result.stderr
+    finally:
+        manifest.write_text(original)  # the sweep is shared by this module's tests
+
+
+def test_a_larger_steps_extends_every_cell_as_a_resume_would(
+    local_sweep: Path, tmp_path: Path, runner: CliRunner
+) -> None:
+    sweep = tmp_path / "sw"
+    shutil.copytree(local_sweep, sweep)
+    cell = "runs/base-cal-sigma0.1/s1"
+    shutil.copytree(sweep / cell, tmp_path / "alone")
+    profile = local_sweep.parent / "base.toml"
+    longer = [*GRID[:-1], "240"]
+    result = runner.invoke(app, ["sweep", "-p", str(profile), *longer, "--out", str(sweep)])
     assert result.exit_code == 0, result.output
-    stored["base"]["learner"]["failure_reward"] = -1000.0  # a stored value unlike the default still differs
-    manifest.write_text(json.dumps(stored))
-    result = runner.invoke(app, ["sweep", "-p", str(profile), *GRID, "--out", str(local_sweep)])
-    assert result.exit_code == 2 and "holds a different sweep" in result.stderr
+    assert {load_checkpoint(final).steps for final in sweep.glob("runs/*/*/final")} == {240}
+    assert len(list(sweep.glob("runs/*/*/final"))) == 8
+    resumed = runner.invoke(app, ["train", "--resume", str(tmp_path / "alone"), "--steps", "240"])
+    assert resumed.exit_code == 0, resumed.output
+    extended, alone = load_checkpoint(sweep / cell / "final"), load_checkpoint(tmp_path / "alone" / "final")
+    for table in ("metrics.csv", "episodes.csv"):
+        assert (sweep / cell / table).read_text() == (tmp_path / "alone" / table).read_text()
+    assert all(np.array_equal(extended.arrays[k], alone.arrays[k]) for k in alone.arrays)
+    before = {p: p.stat().st_mtime_ns for p in sweep.glob("runs/*/*/final/meta.json")}
+    shorter = runner.invoke(app, ["sweep", "-p", str(profile), *GRID, "--out", str(sweep)])
+    assert shorter.exit_code == 2
+    assert "holds a sweep of 240 steps per cell" in shorter.stderr and "--steps 240 or more" in shorter.stderr
+    assert before == {p: p.stat().st_mtime_ns for p in sweep.glob("runs/*/*/final/meta.json")}
 
 
 def test_different_grid_in_same_folder_is_refused(local_sweep: Path, runner: CliRunner) -> None:

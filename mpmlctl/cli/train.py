@@ -81,19 +81,20 @@ class Target:
 def _cell_targets(cells: Path) -> list[Target]:
     """The runs a sweep packs into one process: a JSON list of {profile, seed, steps, run_dir, progress}.
 
-    A cell whose run folder exists is resumed from its last checkpoint; the others start there.
+    A cell whose run folder exists is resumed from its last checkpoint and trained to ``steps`` (more
+    than it had when the sweep was extended); the others start there.
     """
     try:
         entries = json.loads(cells.read_text(encoding="utf-8"))
         targets = []
         for entry in entries:
             run_dir, progress = Path(entry["run_dir"]), Path(entry["progress"])
+            steps = check_steps(int(entry["steps"]), f"--cells {cells}: steps")
             if (run_dir / "run.json").is_file():
-                (target,) = _resume_targets([run_dir], None, [], None)
+                (target,) = _resume_targets([run_dir], None, [], steps)
                 target.progress = progress
             else:
                 profile = load_profile(str(entry["profile"]))
-                steps = check_steps(int(entry["steps"]), f"--cells {cells}: steps")
                 target = Target(profile, int(entry["seed"]), steps, path=run_dir, progress=progress)
             targets.append(target)
     except (OSError, ValueError, KeyError, TypeError) as exc:
