@@ -119,6 +119,8 @@ class Sweep:
     """The command line's --set overrides (already applied to ``base``)."""
     cells: list[Cell] = field(default_factory=list)
     status: dict[str, dict[str, Any]] = field(default_factory=dict)
+    _final_steps: dict[str, tuple[int, int]] = field(default_factory=dict, repr=False)
+    """Per cell: (mtime_ns, steps) of its final checkpoint's meta.json as last read."""
 
     @property
     def manifest_path(self) -> Path:
@@ -173,12 +175,23 @@ class Sweep:
         self.status = load_status(self.folder)
 
     def done(self, cell: Cell) -> bool:
-        """Its final checkpoint holds this sweep's steps (fewer: the sweep was extended since)."""
+        """Its final checkpoint holds this sweep's steps (fewer: the sweep was extended since).
+
+        The display asks every 50 ms for every cell: a stat each, and a read only of a new final.
+        """
+        meta = self.run_dir(cell) / "final" / "meta.json"
         try:
-            meta = json.loads((self.run_dir(cell) / "final" / "meta.json").read_text(encoding="utf-8"))
-            return int(meta["steps"]) >= self.steps
-        except (OSError, ValueError, KeyError, TypeError):
+            stamp = meta.stat().st_mtime_ns
+        except OSError:
             return False
+        known = self._final_steps.get(cell.name)
+        if known is None or known[0] != stamp:
+            try:
+                known = (stamp, int(json.loads(meta.read_text(encoding="utf-8"))["steps"]))
+            except (OSError, ValueError, KeyError, TypeError):
+                return False
+            self._final_steps[cell.name] = known
+        return known[1] >= self.steps
 
     def started(self, cell: Cell) -> bool:
         return (self.run_dir(cell) / "run.json").is_file()
@@ -229,11 +242,6 @@ class Sweep:
         path.parent.mkdir(exist_ok=True)
         write_text(path, json.dumps(listing, indent=2))
         return [sys.executable, "-m", "mpmlctl", "train", "--cells", str(path)]
-
-    def progress_steps(self, cell: Cell) -> int:
-        if self.done(cell):
-            return self.steps
-        return read_progress(self.progress_path(cell))
 
     def settle(self, cell: Cell, code: int | None, error: str, attempt: int, retries: int) -> str:
         """Record how attempt ``attempt`` (from 1) of a cell ended and return the new state: done, retrying
@@ -361,6 +369,9 @@ def run_local(
 
 
 def counts(sweep: Sweep, running: int, failed: set[str]) -> Counts:
-    done = sum(sweep.done(c) for c in sweep.cells)
-    steps = sum(sweep.progress_steps(c) for c in sweep.cells)
-    return Counts(done=done, running=running, failed=len(failed), steps=steps)
+    finished = [sweep.done(c) for c in sweep.cells]
+    steps = sum(
+        sweep.steps if done else read_progress(sweep.progress_path(c))
+        for c, done in zip(sweep.cells, finished, strict=True)
+    )
+    return Counts(done=sum(finished), running=running, failed=len(failed), steps=steps)
