@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+import json
 import os
 import signal
 import subprocess
 import zipfile
 from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -15,6 +17,7 @@ from processes import start_with_checkpoints
 from typer.testing import CliRunner
 
 from mpmlctl.cli import app
+from mpmlctl.interrupts import Interrupted
 from mpmlctl.profiles import load_profile
 from mpmlctl.runs import RunFolder, load_checkpoint
 from mpmlctl.training import Trainer, build_loop, train_together
@@ -264,3 +267,19 @@ def test_an_interrupt_before_a_batch_run_began_reports_the_checkpoint_it_resumed
         train_together(trainers, [None, None])
     assert [t.saved_steps for t in trainers] == [0, 240]
     assert trainers[1].boundary is None  # nothing of it ran, so nothing of it was written
+
+
+def test_a_signal_after_the_last_step_ends_finished_runs_as_done_without_a_resume_hint(
+    runner: CliRunner, fast_profile: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    def signalled_as_the_runs_end(*args: Any) -> Any:
+        train_together(*args)
+        raise Interrupted(signal.SIGTERM)  # what drive raises for a signal noted in its last round
+
+    monkeypatch.setattr("mpmlctl.cli.train.train_together", signalled_as_the_runs_end)
+    result = runner.invoke(app, ["train", "--profile", str(fast_profile), "--steps", "60", "--out", str(tmp_path)])
+    assert result.exit_code == 143
+    assert result.stderr.strip() == "interrupted by SIGTERM"
+    (run,) = (tmp_path / fast_profile.stem).iterdir()
+    assert json.loads((run / "run.json").read_text())["status"] == "done"
+    assert load_checkpoint(run / "final").steps == 60

@@ -314,6 +314,8 @@ def _train(trainers: list[Trainer], progress: list[Path | None]) -> list[Checkpo
         except KeyboardInterrupt as exc:
             unfinished = [t for t in trainers if not t.done]
             if not unfinished:  # the signal came after the last step: every run is finished and saved
+                for trainer in trainers:
+                    trainer.run.update_info(status="done")
                 raise
             for trainer in unfinished:
                 trainer.run.update_info(status="interrupted")
