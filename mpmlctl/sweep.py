@@ -304,6 +304,24 @@ class Counts:
 
 
 Monitor = Callable[[Counts], None]
+DISPLAY_PERIOD_S = 0.5
+"""How often a sweep's monitor is shown the counts, s: counting costs about 30 us per cell (5 ms for
+Fig. 4's 180 cells), too much for every 50 ms poll of the processes."""
+
+
+class Display:
+    """Calls ``monitor`` with the sweep's counts at most every ``period_s`` seconds."""
+
+    def __init__(self, sweep: Sweep, monitor: Monitor | None, period_s: float = DISPLAY_PERIOD_S) -> None:
+        self.sweep, self.monitor, self.period_s = sweep, monitor, period_s
+        self.shown = -float("inf")
+
+    def __call__(self, running: int, failed: set[str]) -> None:
+        now = time.monotonic()
+        if self.monitor is None or now - self.shown < self.period_s:
+            return
+        self.shown = now
+        self.monitor(counts(self.sweep, running, failed))
 
 
 def last_error(path: Path) -> str:
@@ -331,6 +349,7 @@ def run_local(
     running: list[tuple[list[Cell], subprocess.Popen[bytes], Path]] = []
     failed: set[str] = set()
     attempts = {c.name: 0 for c in pending}
+    display = Display(sweep, monitor)
     try:
         while pending or running:
             while pending and len(running) < jobs:
@@ -357,8 +376,7 @@ def run_local(
                         pending.append(cell)
                     elif state == "failed":
                         failed.add(cell.name)
-            if monitor is not None:
-                monitor(counts(sweep, sum(len(cells) for cells, _, _ in running), failed))
+            display(sum(len(cells) for cells, _, _ in running), failed)
             time.sleep(0.05)
     finally:
         for _, proc, _ in running:

@@ -25,7 +25,7 @@ from typing import Any, TypedDict
 from mpmlctl.atomic import fsync_dir, write_bytes
 from mpmlctl.errors import ConfigError
 from mpmlctl.runs import read_progress, write_progress
-from mpmlctl.sweep import Cell, Counts, Monitor, Sweep, counts, last_error
+from mpmlctl.sweep import Cell, Counts, Display, Monitor, Sweep, counts, last_error
 
 Files = dict[str, bytes]
 POLL_S = 0.2
@@ -170,6 +170,7 @@ def run_ray(sweep: Sweep, address: str | None, jobs: int, retries: int, monitor:
     active: dict[Any, Cell] = {}
     attempts: dict[str, int] = {}
     failed: set[str] = set()
+    display = Display(sweep, monitor)
 
     def submit(cell: Cell) -> None:
         profile = sweep.profile_path(cell)
@@ -209,8 +210,7 @@ def run_ray(sweep: Sweep, address: str | None, jobs: int, retries: int, monitor:
                     submit(cell)
                 elif state == "failed":
                     failed.add(cell.name)
-            if monitor is not None:
-                monitor(counts(sweep, len(active), failed))
+            display(len(active), failed)
     finally:
         ray.shutdown()
     return counts(sweep, 0, failed)

@@ -22,7 +22,7 @@ from mpmlctl.cli import app
 from mpmlctl.profiles import load_profile
 from mpmlctl.registry import load_plugin
 from mpmlctl.runs import load_checkpoint
-from mpmlctl.sweep import SIGMA_KEY, Sweep
+from mpmlctl.sweep import SIGMA_KEY, Counts, Display, Sweep
 from mpmlctl.sweep_ray import Update, changes, mirror, units
 
 BASE = """description = "fast sweep base for tests"
@@ -407,3 +407,16 @@ def test_a_workers_run_folder_is_mirrored_one_checkpoint_at_a_time(tmp_path: Pat
     shutil.rmtree(worker)  # a fresh run that failed before its first checkpoint removes its folder
     ship()
     assert not driver.exists()
+
+
+def test_the_display_counts_at_most_once_a_period(tmp_path: Path, base: Path) -> None:
+    sweep = Sweep(tmp_path / "sw", load_profile(str(base)), {SIGMA_KEY: ["0.1"]}, seeds=2, steps=20)
+    sweep.prepare()
+    shown: list[Counts] = []
+    slow, fast = Display(sweep, shown.append, period_s=3600.0), Display(sweep, shown.append, period_s=0.0)
+    for _ in range(50):
+        slow(0, set())
+    assert len(shown) == 1 and (shown[0].done, shown[0].steps) == (0, 0)
+    for _ in range(3):
+        fast(1, {"x"})
+    assert len(shown) == 4 and (shown[-1].running, shown[-1].failed) == (1, 1)
