@@ -68,6 +68,8 @@ class EpisodeResult:
     violations: int
     fallbacks: int
     trajectory: list[list[float]] | None = field(default=None, repr=False)
+    temperature_sum: float = 0.0
+    """Sum over the steps of the mean knee-motor temperature, degC."""
 
     @property
     def squats(self) -> float:
@@ -80,6 +82,11 @@ class EpisodeResult:
         The mean runs over joints too, as the paper's Table I has it: ||.||_2 / sqrt(4) per transition.
         """
         return float(np.sqrt(self.mismatch_sq / (self.steps * N_JOINTS))) if self.steps else 0.0
+
+    @property
+    def temperature(self) -> float:
+        """Mean knee-motor temperature over the episode's steps, degC (the thermal study's curve)."""
+        return self.temperature_sum / self.steps if self.steps else float("nan")
 
 
 @dataclass(frozen=True, slots=True)
@@ -215,6 +222,7 @@ class Loop:
         result.steps = k + 1
         result.cost += outcome.cost
         result.mismatch_sq += mismatch * mismatch
+        result.temperature_sum += obs.temperature
         if not result.reached:
             result.cost_to_switch += outcome.cost
             result.mismatch_to_switch += mismatch

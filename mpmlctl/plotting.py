@@ -1,7 +1,8 @@
 """The paper's figures from run folders, drawn headless with matplotlib.
 
 - ``learning_curves.png`` (Fig. 3): L^u, L^l, E^u, E^l and squats of the recorded greedy test episodes
-  against learning steps, mean and 95% band over the runs of each profile, the nominal controller dashed.
+  against learning steps, mean and 95% band over the runs of each profile, the nominal controller dashed;
+  and the knee-motor temperature where a plant heats up (the thermal study, as the paper's Fig. 6).
 - ``root_height.png`` (Fig. 5): root height of a greedy episode from the sitting start after learning,
   with the setpoints and the nominal controller on each plant.
 - ``knee_control.png`` (Fig. 7): the knee voltage applied after learning, its learned part (on its own
@@ -32,6 +33,7 @@ from matplotlib.figure import Figure
 from mpmlctl.episode import TRAJECTORY_COLUMNS, EpisodeResult
 from mpmlctl.errors import RunError
 from mpmlctl.evaluation import Spec, ci95_half_width, is_dry_run, is_hardware, model_label, resolve, restore_controller
+from mpmlctl.leo import params
 from mpmlctl.leo.friction import NoFriction
 from mpmlctl.profiles import PluginSection, Profile
 from mpmlctl.runs import RunFolder, read_csv
@@ -44,6 +46,10 @@ CURVES = (
     ("E_l", "$E^l$: mismatch (rad) from\nstanding to lower setpoint"),
     ("squats", "squats per episode\n(mean of the pair)"),
 )
+TEMPERATURE = ("temperature", "knee-motor temperature\n(°C, mean over the episode)")
+"""The panel added where a run's plant heats up (the thermal study, Fig. 6)."""
+PAIRED = ("squats", "temperature")
+"""Panels that show the mean of each test pair."""
 COUNTS = ("squats",)
 """Panels that count: their axes start at 0."""
 COLUMN = {name: i for i, name in enumerate(TRAJECTORY_COLUMNS)}
@@ -110,15 +116,27 @@ def plant_label(profile: Profile) -> str:
     return f"{profile.plant.plugin} plant, {model_label(profile)} model"
 
 
+def _value(row: dict[str, str], key: str) -> float:
+    """A metrics.csv cell; NaN where a run recorded before the column existed has none."""
+    return float(row.get(key) or "nan")
+
+
 def _series(rows: list[dict[str, str]], key: str, pose: str) -> tuple[np.ndarray, np.ndarray]:
     picked = [r for r in rows if r["pose"] == pose] if key[-2:] in ("_u", "_l") else rows[::2]
-    if key == "squats":
+    if key in PAIRED:
         pairs = [rows[i : i + 2] for i in range(0, len(rows) - 1, 2)]
         return (
             np.array([float(p[0]["step"]) for p in pairs]),
-            np.array([np.mean([float(r["squats"]) for r in p]) for p in pairs]),
+            np.array([np.mean([_value(r, key) for r in p]) for p in pairs]),
         )
-    return np.array([float(r["step"]) for r in picked]), np.array([float(r[key]) for r in picked])
+    return np.array([float(r["step"]) for r in picked]), np.array([_value(r, key) for r in picked])
+
+
+def _heats_up(rows: list[dict[str, str]]) -> bool:
+    """Whether a run's test episodes saw the knee motors away from the ambient temperature."""
+    temperatures = np.array([_value(r, "temperature") for r in rows])
+    recorded = temperatures[np.isfinite(temperatures)]
+    return bool(np.any(np.abs(recorded - params.AMBIENT_TEMPERATURE) > 1e-9))
 
 
 def _band(values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -139,12 +157,14 @@ def draw_learning_curves(runs: list[PlotRun]) -> Figure | None:
             profiles.setdefault(run.name, run)
     if not groups:
         return None
-    fig, axes = plt.subplots(len(CURVES), 1, figsize=(9, 2.1 * len(CURVES)), sharex=True, layout="constrained")
+    thermal = any(_heats_up(rows) for members in groups.values() for rows in members)
+    curves = (*CURVES, TEMPERATURE) if thermal else CURVES
+    fig, axes = plt.subplots(len(curves), 1, figsize=(9, 2.1 * len(curves)), sharex=True, layout="constrained")
     for index, (name, members) in enumerate(sorted(groups.items())):
         color = f"C{index}"
         first = profiles[name]
         nominal = None if first.hardware else [_greedy(nominal_profile(first.profile), None, pose) for pose in POSES]
-        for ax, (key, _) in zip(axes, CURVES, strict=True):
+        for ax, (key, _) in zip(axes, curves, strict=True):
             pose = "standing" if key.endswith("_l") else "sitting"
             series = [_series(rows, key, pose) for rows in members]
             steps = functools.reduce(np.intersect1d, [s[0] for s in series])  # test steps every run has
@@ -153,7 +173,7 @@ def draw_learning_curves(runs: list[PlotRun]) -> Figure | None:
             marker = "o" if len(steps) == 1 else None  # a single test pair is a point, not a line
             ax.plot(steps, mean, color=color, marker=marker, clip_on=False, label=f"{name} ({runs_text})")
             ax.fill_between(steps, np.maximum(mean - half, 0.0), mean + half, color=color, alpha=0.25, linewidth=0)
-            if nominal is not None:
+            if nominal is not None and key != "temperature":  # a fresh plant is at ambient: no reference
                 ref = {
                     "L_u": nominal[0].cost_to_switch,
                     "L_l": nominal[1].cost_to_switch,
@@ -162,7 +182,7 @@ def draw_learning_curves(runs: list[PlotRun]) -> Figure | None:
                     "squats": (nominal[0].squats + nominal[1].squats) / 2,
                 }[key]
                 ax.axhline(ref, color=color, linestyle="--", linewidth=1)
-    for ax, (key, label) in zip(axes, CURVES, strict=True):
+    for ax, (key, label) in zip(axes, curves, strict=True):
         ax.set_ylabel(label, fontsize=9)
         ax.grid(alpha=0.3)
         if key in COUNTS:

@@ -46,6 +46,7 @@ METRIC_COLUMNS = [
     "rmse",
     "fallbacks",
     "cost",
+    "temperature",
 ]
 EPISODE_COLUMNS = [
     "episode",
@@ -111,6 +112,7 @@ def metric_row(step: int, episode: int, result: EpisodeResult) -> dict[str, Any]
         "rmse": result.rmse,
         "fallbacks": result.fallbacks,
         "cost": result.cost,
+        "temperature": result.temperature,
     }
 
 

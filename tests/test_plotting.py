@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Iterator
+from pathlib import Path
 from typing import Any
 
 import matplotlib.pyplot as plt
@@ -14,6 +15,8 @@ from typer.testing import CliRunner
 from mpmlctl import plotting
 from mpmlctl.cli import app
 from mpmlctl.evaluation import runs_under
+from mpmlctl.leo import params
+from mpmlctl.runs import read_csv
 
 
 def profile_text(fast_learner_toml: str, plant: str = "ideal", test_every: int = 2) -> str:
@@ -138,4 +141,23 @@ def test_sample_efficiency_is_log_scaled_with_a_line_per_reference(runs: list[pl
     # coulomb-nmpc squats 0 times on its plant, the oracle 3 times (tests/plugins/controllers/nmpc)
     assert drawn["coulomb-nmpc (learns nothing)"].get_ydata()[0] == 0.0
     assert drawn["coulomb-oracle (learns nothing)"].get_ydata()[0] >= 3.0
+    plt.close(fig)
+
+
+def test_a_plant_that_heats_up_gets_a_temperature_panel(tmp_path: Path, fast_learner_toml: str) -> None:
+    profile = tmp_path / "warm.toml"
+    profile.write_text(fast_learner_toml.replace('friction = "coulomb"', 'friction = "thermal"'))
+    result = CliRunner().invoke(app, ["train", "-p", str(profile), "--steps", "300", "--out", str(tmp_path / "runs")])
+    assert result.exit_code == 0, result.output
+    (run,) = runs_under(tmp_path / "runs")
+    temperatures = [float(row["temperature"]) for row in read_csv(run / "metrics.csv")]
+    assert all(t > params.AMBIENT_TEMPERATURE for t in temperatures)
+    assert temperatures == sorted(temperatures)  # the motors only warm up within seconds of a 300 s time constant
+    chosen, _ = plotting.read_runs([run])
+    fig = plotting.draw_learning_curves(chosen)
+    assert fig is not None
+    *_, last = fig.axes
+    assert "temperature" in last.get_ylabel() and len(fig.axes) == len(plotting.CURVES) + 1
+    (curve,) = [line for line in last.get_lines() if line.get_label() == "warm (1 run)"]
+    assert np.allclose(curve.get_ydata(), np.add(temperatures[0::2], temperatures[1::2]) / 2)
     plt.close(fig)
