@@ -46,5 +46,18 @@ def write_bytes(path: Path, data: bytes) -> None:
         raise OSError(exc.errno, exc.strerror, str(path)) from exc  # a write on a descriptor names no file
 
 
+def append_bytes(path: Path, data: bytes) -> None:
+    """Append ``data`` to ``path`` and fsync it (a crash can leave part of it: callers record the length)."""
+    try:
+        with path.open("ab") as handle:
+            handle.write(data)
+            handle.flush()
+            os.fsync(handle.fileno())
+    except OSError as exc:
+        if exc.filename is not None:
+            raise
+        raise OSError(exc.errno, exc.strerror, str(path)) from exc
+
+
 def write_text(path: Path, text: str) -> None:
     write_bytes(path, text.encode("utf-8"))

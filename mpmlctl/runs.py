@@ -7,9 +7,15 @@
         profile.toml       the resolved profile (overrides applied)
         metrics.csv        one row per greedy test episode
         episodes.csv       one row per learning episode (falls, violations, ...)
-        checkpoints/<steps>/  state.npz + copies of both CSVs + meta.json (their sha256, the RNG state,
-                              the counters, the profile's sha256, and a sha256 of all of these)
-        final/             the same layout, written once at the end
+        checkpoints/<steps>/  state.npz + meta.json (the RNG state, the counters, the profile's sha256,
+                              the rows, bytes and sha256 of the part of both CSVs it covers, and a
+                              sha256 of all of these)
+        final/             state.npz, copies of both CSVs and meta.json (their sha256), written once
+                           at the end
+
+The two CSVs only grow: a checkpoint appends the rows since the one before and records the prefix it
+covers, so saving costs the new rows, not the whole history (DPG's 25-step episodes make 4 x10^5 rows
+in 10^7 steps). A resume reads that prefix, checks it and writes the CSVs anew from it.
 
 Nothing is pickled: arrays go to .npz (loaded with allow_pickle=False), everything else to JSON/CSV.
 Everything a resume reads is covered by a checksum.
@@ -44,6 +50,10 @@ from mpmlctl.profiles import Profile, profile_from_dict
 
 FORMAT = 2
 """2: checksums of run.json, profile.toml and checkpoint metadata, and the run lock."""
+CHECKPOINT_FORMAT = 3
+"""3: a checkpoint records the prefix of the run's CSVs it covers (2: it held copies; still read)."""
+CHECKPOINT_FORMATS = (2, 3)
+TABLES = ("metrics.csv", "episodes.csv")
 LOCK_FILE = "run.lock"
 DISK_FULL = frozenset({errno.ENOSPC, errno.EDQUOT})
 MIN_FREE_BYTES = 200 * 2**20
@@ -131,12 +141,70 @@ def _remove_abandoned_creations(parent: Path) -> None:
             os.close(fd)
 
 
-def rows_to_csv(rows: list[dict[str, Any]], columns: list[str]) -> str:
+def rows_to_csv(rows: list[dict[str, Any]], columns: list[str], header: bool = True) -> str:
     buffer = io.StringIO()
     writer = csv.DictWriter(buffer, fieldnames=columns, lineterminator="\n")
-    writer.writeheader()
+    if header:
+        writer.writeheader()
     writer.writerows(rows)
     return buffer.getvalue()
+
+
+@dataclass
+class TableLog:
+    """One of a run's CSVs, kept in step with the rows of the checkpoints: appended to, or written anew
+    when what is on disk is not known to be a prefix of them (a fresh or resumed run, a failed write)."""
+
+    path: Path
+    columns: list[str]
+    rows: int = -1
+    """Rows on disk; -1: unknown, the next write replaces the file."""
+    size: int = 0
+    digest: Any = None
+    """hashlib sha256 of the file's bytes so far."""
+
+    def write(self, rows: list[dict[str, Any]]) -> dict[str, Any]:
+        """Bring the file to ``rows`` and return the prefix it now holds: rows, bytes and sha256."""
+        try:
+            if 0 <= self.rows <= len(rows) and _size(self.path) == self.size:
+                data = rows_to_csv(rows[self.rows :], self.columns, header=False).encode("utf-8")
+                atomic.append_bytes(self.path, data)
+                self.digest.update(data)
+                self.size += len(data)
+            else:
+                data = rows_to_csv(rows, self.columns).encode("utf-8")
+                self.rows = -1
+                atomic.write_bytes(self.path, data)
+                self.digest, self.size = hashlib.sha256(data), len(data)
+            self.rows = len(rows)
+        except BaseException:
+            self.rows = -1  # part of it may be on disk
+            raise
+        return {"rows": self.rows, "bytes": self.size, "sha256": self.digest.hexdigest()}
+
+
+def _size(path: Path) -> int:
+    try:
+        return path.stat().st_size
+    except FileNotFoundError:
+        return -1
+
+
+def read_prefix(path: Path, record: dict[str, Any], where: str) -> list[dict[str, str]]:
+    """The rows of the prefix of ``path`` that a checkpoint recorded, checked against its sha256."""
+    try:
+        with path.open("rb") as handle:
+            data = handle.read(int(record["bytes"]))
+    except FileNotFoundError:
+        raise RunError(f"{where}: the run's {path.name} is missing") from None
+    except (OSError, KeyError, TypeError, ValueError) as exc:
+        raise RunError(f"{where}: unreadable {path.name} ({exc})") from exc
+    if hashlib.sha256(data).hexdigest() != record.get("sha256") or len(data) != int(record["bytes"]):
+        raise RunError(f"{where}: the run's {path.name} is corrupted or truncated (checksum mismatch)")
+    rows = list(csv.DictReader(io.StringIO(data.decode("utf-8"), newline="")))
+    if len(rows) != record.get("rows"):
+        raise RunError(f"{where}: the run's {path.name} holds {len(rows)} rows where it recorded {record.get('rows')}")
+    return rows
 
 
 def read_csv(path: Path) -> list[dict[str, str]]:
@@ -176,6 +244,7 @@ class RunFolder:
     lock_fd: int | None = field(default=None, repr=False)
     created_parents: list[Path] = field(default_factory=list, repr=False)
     """Folders above the run that creating it made, deepest first: removed with a run of no value."""
+    tables: dict[str, TableLog] = field(default_factory=dict, repr=False)
 
     @property
     def info_path(self) -> Path:
@@ -335,33 +404,47 @@ class RunFolder:
         metric_columns: list[str],
         episodes: list[dict[str, Any]],
         episode_columns: list[str],
-        folder: Path | None = None,
-    ) -> None:
-        target = folder or self.path
-        atomic.write_text(target / "metrics.csv", rows_to_csv(metrics, metric_columns))
-        atomic.write_text(target / "episodes.csv", rows_to_csv(episodes, episode_columns))
+    ) -> dict[str, dict[str, Any]]:
+        """Bring the run's CSVs to these rows (appending where they hold a prefix); the prefix records."""
+        records = {}
+        for name, rows, columns in zip(TABLES, (metrics, episodes), (metric_columns, episode_columns), strict=True):
+            log = self.tables.get(name)
+            if log is None or log.columns != columns:
+                log = self.tables[name] = TableLog(self.path / name, columns)
+            records[name] = log.write(rows)
+        return records
 
     def save_checkpoint(
         self, ckpt: Checkpoint, metric_columns: list[str], episode_columns: list[str], name: str | None = None
     ) -> Path:
-        """Write a checkpoint folder atomically (staged, then renamed) and prune old ones."""
+        """Write a checkpoint folder atomically (staged, then renamed) and prune old ones.
+
+        A numbered checkpoint first appends the new rows to the run's CSVs and records the prefix it
+        covers; ``final`` holds copies of both, so that it can be read on its own.
+        """
         name = name or f"{ckpt.steps:09d}"
         final = self.checkpoints / name if name != "final" else self.path / "final"
         staging = final.parent / f".{final.name}.staging"
         shutil.rmtree(staging, ignore_errors=True)
         try:
+            tables: dict[str, Any] = {}
+            if name != "final":
+                tables["tables"] = self.write_tables(ckpt.metrics, metric_columns, ckpt.episode_rows, episode_columns)
             staging.mkdir(parents=True)
             blob = arrays_to_npz(ckpt.arrays)
             atomic.write_bytes(staging / "state.npz", blob)
-            self.write_tables(ckpt.metrics, metric_columns, ckpt.episode_rows, episode_columns, staging)
+            if name == "final":
+                atomic.write_text(staging / TABLES[0], rows_to_csv(ckpt.metrics, metric_columns))
+                atomic.write_text(staging / TABLES[1], rows_to_csv(ckpt.episode_rows, episode_columns))
+                tables["tables_sha256"] = {n: _sha(staging / n) for n in TABLES}
             meta = {
                 **ckpt.meta,
-                "format": FORMAT,
+                "format": CHECKPOINT_FORMAT,
                 "steps": ckpt.steps,
                 "episodes": ckpt.episodes,
                 "profile_sha256": self.info()["profile_sha256"],
                 "sha256": hashlib.sha256(blob).hexdigest(),
-                "tables_sha256": {n: _sha(staging / n) for n in ("metrics.csv", "episodes.csv")},
+                **tables,
             }
             atomic.write_text(staging / "meta.json", json.dumps(_with_sha(meta, "meta_sha256"), indent=2))
             if final.exists():
@@ -418,22 +501,29 @@ def load_checkpoint(folder: Path) -> Checkpoint:
         raise RunError(f"checkpoint '{folder}' is incomplete (missing {Path(exc.filename).name})") from exc
     except (OSError, json.JSONDecodeError, UnicodeDecodeError) as exc:
         raise RunError(f"checkpoint '{folder}': unreadable meta.json ({exc})") from exc
-    if not isinstance(meta, dict) or meta.get("format") != FORMAT:
+    if not isinstance(meta, dict) or meta.get("format") not in CHECKPOINT_FORMATS:
         raise RunError(f"checkpoint '{folder}': unknown format; it was written by another version of mpmlctl")
     if not _sha_matches(meta, "meta_sha256"):
         raise RunError(f"checkpoint '{folder}': meta.json was changed or damaged (checksum mismatch)")
     if hashlib.sha256(blob).hexdigest() != meta.get("sha256"):
         raise RunError(f"checkpoint '{folder}': state.npz is corrupted or truncated (checksum mismatch)")
-    for name, digest in meta.get("tables_sha256", {}).items():
-        if not (folder / name).is_file() or _sha(folder / name) != digest:
-            raise RunError(f"checkpoint '{folder}': {name} is corrupted or truncated (checksum mismatch)")
+    prefixes = meta.get("tables")
+    if isinstance(prefixes, dict):  # the run's own CSVs, two levels up: <run>/checkpoints/<steps>
+        metrics, episodes = (
+            read_prefix(folder.parent.parent / n, prefixes.get(n, {}), f"checkpoint '{folder}'") for n in TABLES
+        )
+    else:
+        for name, digest in meta.get("tables_sha256", {}).items():
+            if not (folder / name).is_file() or _sha(folder / name) != digest:
+                raise RunError(f"checkpoint '{folder}': {name} is corrupted or truncated (checksum mismatch)")
+        metrics, episodes = read_csv(folder / TABLES[0]), read_csv(folder / TABLES[1])
     return Checkpoint(
         steps=int(meta["steps"]),
         episodes=int(meta["episodes"]),
         meta=meta,
         arrays=npz_to_arrays(blob, str(folder / "state.npz")),
-        metrics=read_csv(folder / "metrics.csv"),
-        episode_rows=read_csv(folder / "episodes.csv"),
+        metrics=metrics,
+        episode_rows=episodes,
     )
 
 

@@ -144,6 +144,8 @@ class Trainer:
     """The last episode boundary (what an interrupted run saves)."""
     done: bool = False
     saved_steps: int = 0
+    tally: tuple[int, int, int] = (0, 0, 0)
+    """(rows, falls, violations) of ``episode_rows`` counted so far: each progress report adds the new rows."""
 
     def __post_init__(self) -> None:
         self.rng = np.random.default_rng(self.seed)
@@ -174,11 +176,10 @@ class Trainer:
         self.rng.bit_generator.state = ckpt.meta["rng"]
         self.steps, self.episodes = ckpt.steps, ckpt.episodes
         self.metrics, self.episode_rows = list(ckpt.metrics), list(ckpt.episode_rows)
+        self.tally = (0, 0, 0)
 
     def save(self, ckpt: Checkpoint, name: str | None = None) -> Path:
-        path = self.run.save_checkpoint(ckpt, METRIC_COLUMNS, EPISODE_COLUMNS, name)
-        self.run.write_tables(ckpt.metrics, METRIC_COLUMNS, ckpt.episode_rows, EPISODE_COLUMNS)
-        return path
+        return self.run.save_checkpoint(ckpt, METRIC_COLUMNS, EPISODE_COLUMNS, name)
 
     # -- the protocol ----------------------------------------------------------------------------
     def test_pair(self) -> Steps[list[dict[str, Any]]]:
@@ -238,8 +239,11 @@ class Trainer:
         return result
 
     def progress(self, last_test: list[dict[str, Any]]) -> Progress:
-        falls = sum(int(r["falls"]) for r in self.episode_rows)
-        violations = sum(int(r["violations"]) for r in self.episode_rows)
+        counted, falls, violations = self.tally
+        for row in self.episode_rows[counted:]:
+            falls += int(row["falls"])
+            violations += int(row["violations"])
+        self.tally = (len(self.episode_rows), falls, violations)
         return Progress(self.steps, self.total_steps, self.episodes, falls, violations, last_test)
 
 

@@ -12,6 +12,7 @@ import subprocess
 import sys
 import time
 from collections.abc import Callable
+from hashlib import sha256
 from pathlib import Path
 
 import numpy as np
@@ -20,7 +21,7 @@ from typer.testing import CliRunner
 
 from mpmlctl import atomic
 from mpmlctl.cli import app
-from mpmlctl.runs import LOCK_FILE, RunFolder, load_checkpoint
+from mpmlctl.runs import LOCK_FILE, TABLES, RunFolder, _with_sha, load_checkpoint, read_csv, rows_to_csv
 
 STEPS = 600
 LONG = 50_000
@@ -215,24 +216,92 @@ def test_a_damaged_checkpoint_says_what_to_do_instead_of_resuming(
     assert line.endswith(f"move that folder out of the run to resume from the checkpoint at step {int(older.name)}")
 
 
+# -- the run's tables: appended to, a checkpoint covers a prefix ---------------------------------------
+
+
+def test_saving_appends_the_new_rows_and_each_checkpoint_covers_a_prefix(
+    runner: CliRunner, fast_profile: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    replaced: list[str] = []
+    real = atomic.write_bytes
+
+    def write_bytes(path: Path, data: bytes) -> None:
+        replaced.append(path.name)
+        real(path, data)
+
+    monkeypatch.setattr(atomic, "write_bytes", write_bytes)
+    run = train(runner, fast_profile, tmp_path / "runs")
+    assert replaced.count("metrics.csv") == replaced.count("episodes.csv") == 2  # created once; one copy in final
+    for folder in (run / "checkpoints").iterdir():
+        assert not list(folder.glob("*.csv"))
+        ckpt = load_checkpoint(folder)
+        for rows, name in ((ckpt.metrics, "metrics.csv"), (ckpt.episode_rows, "episodes.csv")):
+            assert rows == read_csv(run / name)[: len(rows)] and rows
+    final = load_checkpoint(run / "final")
+    assert (final.metrics, final.episode_rows) == (read_csv(run / "metrics.csv"), read_csv(run / "episodes.csv"))
+
+
+def test_rows_written_after_the_newest_checkpoint_are_replaced_on_resume(
+    runner: CliRunner, fast_profile: Path, tmp_path: Path, reference: Reference
+) -> None:
+    run = train(runner, fast_profile, tmp_path / "runs")
+    newest_checkpoint(run).rename(tmp_path / "set-aside")  # as if killed after appending, before renaming it
+    with (run / "episodes.csv").open("a") as handle:
+        handle.write("1,2,half a row")
+    assert runner.invoke(app, ["train", "--resume", str(run)]).exit_code == 0
+    assert same(final_state(run), reference)
+    assert read_csv(run / "episodes.csv") == load_checkpoint(run / "final").episode_rows
+
+
+def test_a_damaged_table_is_refused_by_name(runner: CliRunner, fast_profile: Path, tmp_path: Path) -> None:
+    run = train(runner, fast_profile, tmp_path / "runs")
+    text = (run / "episodes.csv").read_text()
+    (run / "episodes.csv").write_text(text.replace("standing", "sitting", 1))
+    line = one_line_error(runner.invoke(app, ["train", "--resume", str(run), "--steps", str(STEPS + 60)]))
+    assert "the run's episodes.csv is corrupted or truncated" in line and "resume with" not in line
+
+
+def test_a_checkpoint_holding_copies_of_the_tables_still_resumes(
+    runner: CliRunner, fast_profile: Path, tmp_path: Path, reference: Reference
+) -> None:
+    """Checkpoint format 2 (before 2026-12-17) kept whole copies of both tables in every checkpoint."""
+    run = train(runner, fast_profile, tmp_path / "runs")
+    older, newest = sorted((run / "checkpoints").iterdir())
+    newest.rename(tmp_path / "set-aside")
+    ckpt = load_checkpoint(older)
+    meta = {k: v for k, v in ckpt.meta.items() if k not in ("tables", "meta_sha256")}
+    for rows, name in ((ckpt.metrics, "metrics.csv"), (ckpt.episode_rows, "episodes.csv")):
+        (older / name).write_text(rows_to_csv(rows, list(rows[0])))
+    meta |= {"format": 2, "tables_sha256": {n: sha256((older / n).read_bytes()).hexdigest() for n in TABLES}}
+    (older / "meta.json").write_text(json.dumps(_with_sha(meta, "meta_sha256")))
+    for name in TABLES:
+        (run / name).write_text("not a prefix of anything\n")
+    assert runner.invoke(app, ["train", "--resume", str(run)]).exit_code == 0
+    assert same(final_state(run), reference)
+
+
 # -- a full disk -----------------------------------------------------------------------------------
 
 
 def fill_disk(
     monkeypatch: pytest.MonkeyPatch, hit: Callable[[Path], bool], nth: int, stays_full: bool, code: int = errno.ENOSPC
 ) -> None:
-    """``code`` (ENOSPC) from the ``nth`` atomic write that ``hit`` selects (and every later one if ``stays_full``)."""
-    real = atomic.write_bytes
+    """``code`` (ENOSPC) from the ``nth`` write that ``hit`` selects (and every later one if ``stays_full``):
+    atomic replacements, and the appends to a run's CSVs."""
     count = 0
 
-    def write_bytes(path: Path, data: bytes) -> None:
-        nonlocal count
-        count += hit(path)
-        if count >= nth and (hit(path) or stays_full):
-            raise OSError(code, os.strerror(code), str(path))
-        real(path, data)
+    def failing(real: Callable[[Path, bytes], None]) -> Callable[[Path, bytes], None]:
+        def write(path: Path, data: bytes) -> None:
+            nonlocal count
+            count += hit(path)
+            if count >= nth and (hit(path) or stays_full):
+                raise OSError(code, os.strerror(code), str(path))
+            real(path, data)
 
-    monkeypatch.setattr(atomic, "write_bytes", write_bytes)
+        return write
+
+    monkeypatch.setattr(atomic, "write_bytes", failing(atomic.write_bytes))
+    monkeypatch.setattr(atomic, "append_bytes", failing(atomic.append_bytes))
 
 
 def checkpoint_state(path: Path) -> bool:
@@ -245,9 +314,9 @@ def run_metrics(path: Path) -> bool:
 
 @pytest.mark.parametrize(
     ("hit", "nth", "kept"),
-    [(checkpoint_state, 1, None), (checkpoint_state, 3, 2), (run_metrics, 2, 2)],
+    [(checkpoint_state, 1, None), (checkpoint_state, 3, 2), (run_metrics, 2, 1)],
     ids=["first-checkpoint", "later-checkpoint", "metrics"],
-)
+)  # metrics: the 2nd checkpoint's rows are appended before it is written, so failing there leaves only the 1st
 def test_a_full_disk_keeps_the_run_and_the_hint_resumes_it(
     runner: CliRunner,
     fast_profile: Path,
