@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import logging
 import math
+import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -62,6 +63,10 @@ EPISODE_COLUMNS = [
 ]
 
 
+BOUNDARY_SHARE = 0.05
+"""Of the training time, at most this share goes into copying the state at episode ends, for an
+interrupt to save. A small state is copied at every episode end; DPG's tables grow to 10^5-10^6
+tiles (16-160 MB a copy) while its episodes last some 25 steps, so its copies are spaced out."""
 MAX_STEPS = 10**10
 """10^4 times a run of the paper (months of computing at any speed this tool reaches): more is a typo."""
 
@@ -213,16 +218,26 @@ class Trainer:
         return result
 
     def training(self, on_episode: Callable[[Progress], None] | None = None) -> Steps[Checkpoint]:
-        """Learn until ``total_steps``, keeping ``boundary``, the checkpoint of the last episode boundary."""
+        """Learn until ``total_steps``, keeping ``boundary``, the checkpoint of a recent episode boundary:
+        the last one, unless copying the state costs more than ``BOUNDARY_SHARE`` of the time between."""
         training = self.profile.training
+        started = time.monotonic()
         self.boundary = self.checkpoint()
+        copied = time.monotonic()
+        cost = copied - started
         last_test: list[dict[str, Any]] = self.metrics[-2:]
         while self.steps < self.total_steps:
             yield from self.learning_episode()
-            if self.episodes % training.test_every_episodes == 0 or self.steps >= self.total_steps:
+            finished = self.steps >= self.total_steps
+            if self.episodes % training.test_every_episodes == 0 or finished:
                 last_test = yield from self.test_pair()
-            self.boundary = self.checkpoint()
-            if self.episodes % training.checkpoint_every_episodes == 0 and self.steps < self.total_steps:
+            save = self.episodes % training.checkpoint_every_episodes == 0 and not finished
+            now = time.monotonic()
+            if save or finished or now - copied >= cost / BOUNDARY_SHARE:
+                self.boundary = self.checkpoint()
+                copied = time.monotonic()
+                cost = copied - now
+            if save:
                 self.save(self.boundary)
             if on_episode is not None:
                 on_episode(self.progress(last_test))

@@ -6,6 +6,7 @@ import json
 import os
 import signal
 import subprocess
+import time
 import zipfile
 from collections.abc import Callable
 from pathlib import Path
@@ -283,3 +284,30 @@ def test_a_signal_after_the_last_step_ends_finished_runs_as_done_without_a_resum
     (run,) = (tmp_path / fast_profile.stem).iterdir()
     assert json.loads((run / "run.json").read_text())["status"] == "done"
     assert load_checkpoint(run / "final").steps == 60
+
+
+def test_a_state_slow_to_copy_is_copied_at_fewer_episode_ends_and_the_run_is_the_same(
+    fast_profile: Path, tmp_path: Path
+) -> None:
+    """An interrupt saves the last copy of the state at an episode end; copies cost at most 5 % of the time."""
+    profile = load_profile(str(fast_profile), ["training.checkpoint_every_episodes=1000"])
+
+    def trained(name: str, copy_s: float) -> tuple[Any, list[int]]:
+        run = RunFolder.create(tmp_path / name, profile.to_toml(), {"profile": profile.name, "seed": 3})
+        trainer = Trainer(profile, build_loop(profile), run, seed=3, total_steps=STEPS)
+        copied_at: list[int] = []
+        copy = trainer.checkpoint
+
+        def slow_copy() -> Any:
+            time.sleep(copy_s)
+            copied_at.append(trainer.episodes)
+            return copy()
+
+        trainer.checkpoint = slow_copy  # type: ignore[method-assign]
+        return trainer.train(), copied_at
+
+    quick, quick_copies = trained("quick", 0.0)
+    slow, slow_copies = trained("slow", 0.05)  # 1 s between copies; the whole run takes less
+    assert slow_copies == [0, slow.episodes] and len(quick_copies) > quick.episodes / 2
+    assert slow.metrics == quick.metrics and slow.episode_rows == quick.episode_rows
+    assert all(np.array_equal(slow.arrays[k], quick.arrays[k]) for k in quick.arrays)
