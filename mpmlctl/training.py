@@ -146,7 +146,7 @@ class Trainer:
     episode_rows: list[dict[str, Any]] = field(default_factory=list)
     rng: np.random.Generator = field(init=False)
     boundary: Checkpoint | None = None
-    """The last episode boundary (what an interrupted run saves)."""
+    """A recent episode boundary, what an interrupted run saves (see ``training``)."""
     done: bool = False
     saved_steps: int = 0
     tally: tuple[int, int, int] = (0, 0, 0)
