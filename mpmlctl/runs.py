@@ -173,7 +173,6 @@ class TableLog:
                 self.size += len(data)
             else:
                 data = rows_to_csv(rows, self.columns).encode("utf-8")
-                self.rows = -1
                 atomic.write_bytes(self.path, data)
                 self.digest, self.size = hashlib.sha256(data), len(data)
             self.rows = len(rows)
@@ -193,13 +192,14 @@ def _size(path: Path) -> int:
 def read_prefix(path: Path, record: dict[str, Any], where: str) -> list[dict[str, str]]:
     """The rows of the prefix of ``path`` that a checkpoint recorded, checked against its sha256."""
     try:
+        size = int(record["bytes"])
         with path.open("rb") as handle:
-            data = handle.read(int(record["bytes"]))
+            data = handle.read(size)
     except FileNotFoundError:
         raise RunError(f"{where}: the run's {path.name} is missing") from None
     except (OSError, KeyError, TypeError, ValueError) as exc:
         raise RunError(f"{where}: unreadable {path.name} ({exc})") from exc
-    if hashlib.sha256(data).hexdigest() != record.get("sha256") or len(data) != int(record["bytes"]):
+    if len(data) != size or hashlib.sha256(data).hexdigest() != record.get("sha256"):
         raise RunError(f"{where}: the run's {path.name} is corrupted or truncated (checksum mismatch)")
     rows = list(csv.DictReader(io.StringIO(data.decode("utf-8"), newline="")))
     if len(rows) != record.get("rows"):
@@ -434,9 +434,12 @@ class RunFolder:
             blob = arrays_to_npz(ckpt.arrays)
             atomic.write_bytes(staging / "state.npz", blob)
             if name == "final":
-                atomic.write_text(staging / TABLES[0], rows_to_csv(ckpt.metrics, metric_columns))
-                atomic.write_text(staging / TABLES[1], rows_to_csv(ckpt.episode_rows, episode_columns))
-                tables["tables_sha256"] = {n: _sha(staging / n) for n in TABLES}
+                copies = (rows_to_csv(ckpt.metrics, metric_columns), rows_to_csv(ckpt.episode_rows, episode_columns))
+                tables["tables_sha256"] = {}
+                for table, text in zip(TABLES, copies, strict=True):
+                    data = text.encode("utf-8")
+                    atomic.write_bytes(staging / table, data)
+                    tables["tables_sha256"][table] = hashlib.sha256(data).hexdigest()
             meta = {
                 **ckpt.meta,
                 "format": CHECKPOINT_FORMAT,

@@ -305,8 +305,8 @@ class Counts:
 
 Monitor = Callable[[Counts], None]
 DISPLAY_PERIOD_S = 0.5
-"""How often a sweep's monitor is shown the counts, s: counting costs about 30 us per cell (5 ms for
-Fig. 4's 180 cells), too much for every 50 ms poll of the processes."""
+"""How often a sweep's monitor is shown the counts, s: counting Fig. 4's 180 cells took 11.6 ms (65 us
+per cell, loaded machine), too much for every 50 ms poll of the processes."""
 
 
 class Display:

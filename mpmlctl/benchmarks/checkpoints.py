@@ -23,14 +23,14 @@ HISTORIES = (1_000, 400_000)
 NEW_EPISODES = 30
 
 
-def _row(columns: list[str], episode: int) -> dict[str, Any]:
-    return {name: float(episode) if name in ("cost", "L_u", "rmse") else episode for name in columns}
+def _row(columns: list[str]) -> dict[str, Any]:
+    return {name: 1.0 if name in ("cost", "L_u", "rmse") else 1 for name in columns}
 
 
 def _save_ms(ctx: BenchContext, folder: Path, history: int) -> list[float]:
     profile = load_profile("coulomb-dpg")
     run = RunFolder.create(folder, profile.to_toml(), {"profile": profile.name, "seed": 0})
-    episode_row, metric_row = _row(EPISODE_COLUMNS, 1), _row(METRIC_COLUMNS, 1)
+    episode_row, metric_row = _row(EPISODE_COLUMNS), _row(METRIC_COLUMNS)
     episodes = [episode_row] * history  # one shared row: the table's text, not its Python objects, is timed
     metrics = [metric_row] * (history // 15)
     arrays = {"learner.tile_coords": np.zeros((512, 11)), "learner.weights": np.ones((512, 9))}
