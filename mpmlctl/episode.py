@@ -13,8 +13,9 @@ over them.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Generator, Mapping
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -117,9 +118,14 @@ class Loop:
     controller: Controller | None = None
     learner: Learner | None = None
     names: Mapping[Kind, str] = field(default_factory=dict)
+    _guards: dict[tuple[Kind, str], PluginCall] = field(default_factory=dict, init=False, repr=False)
 
     def guard(self, kind: Kind, method: str) -> PluginCall:
-        return plugin_call(kind, self.names.get(kind, "?"), method)
+        """The guard of ``kind``'s ``method``, made once (it is stateless) and used for every call."""
+        guard = self._guards.get((kind, method))
+        if guard is None:
+            guard = self._guards[kind, method] = plugin_call(kind, self.names.get(kind, "?"), method)
+        return guard
 
     def nominal(self, obs: Observation, h_ref: float) -> Generator[Call, Any, FloatArray]:
         if self.controller is None:
@@ -187,14 +193,15 @@ class Loop:
         pending: Transition | None = None
         for k in range(limit):
             u = applied_command(u_nom, a)
-            if not np.all(np.isfinite(u)):
+            if not np.isfinite(u).all():
                 raise ActionError(f"non-finite action at step {k}: nominal {u_nom}, learned {a}")
             next_obs: Observation = yield Call(plant, "step", (u,), self.guard("plant", "step"))
             if learn and pending is not None:
                 self.update(pending)  # after the command has left: never delays it
             outcome = task.step(next_obs)
             q_ideal = self.predict(obs.x, u_nom)[:N_JOINTS]
-            mismatch = float(np.linalg.norm(next_obs.q - q_ideal))
+            deviation = next_obs.q - q_ideal
+            mismatch = math.sqrt(deviation.dot(deviation))  # np.linalg.norm's own arithmetic, without its checks
             self._account(result, k, next_obs, outcome, mismatch)
             if result.trajectory is not None:
                 result.trajectory.append(_row(next_obs, h_ref, u_nom, a, u, outcome.cost, mismatch))
@@ -210,7 +217,9 @@ class Loop:
             else:
                 next_u_nom = yield from self.nominal(next_obs, next_h_ref)
                 next_a = yield from self.learned(next_obs, next_h_ref, next_u_nom, rng)
-            pending = replace(step, next_action=next_a)
+            pending = Transition(
+                obs, h_ref, a, u_nom, next_obs, next_h_ref, next_a, outcome.cost, mismatch, outcome.failed, q_ideal
+            )
             obs, h_ref, u_nom, a = next_obs, next_h_ref, next_u_nom, next_a
             if last:
                 break

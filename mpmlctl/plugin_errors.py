@@ -24,9 +24,9 @@ def joint_vector_problem(value: object) -> str | None:
         return f"a {type(value).__name__}, expected a numpy float array of shape ({params.N_JOINTS},)"
     if value.shape != (params.N_JOINTS,):
         return f"shape {value.shape}, expected exactly ({params.N_JOINTS},): ankle, knee, hip, arm"
-    if not np.issubdtype(value.dtype, np.floating):
+    if value.dtype.kind != "f":  # the floating dtypes, float16 to longdouble
         return f"dtype {value.dtype}, expected a float dtype"
-    if not np.all(np.isfinite(value)):
+    if not np.isfinite(value).all():
         return f"a non-finite value {value}"
     return None
 

@@ -11,7 +11,7 @@ from mpmlctl.leo.params import VOLTAGE_LIMIT
 
 def applied_command(u_nominal: FloatArray, action: FloatArray) -> FloatArray:
     """What the core loop sends to the plant (V): nominal plus learned action, clipped to +-VOLTAGE_LIMIT."""
-    return np.clip(u_nominal + action, -VOLTAGE_LIMIT, VOLTAGE_LIMIT)
+    return np.minimum(np.maximum(u_nominal + action, -VOLTAGE_LIMIT), VOLTAGE_LIMIT)
 
 
 def validate_action(u: object, limit: float) -> FloatArray:

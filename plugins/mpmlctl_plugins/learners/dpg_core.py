@@ -18,6 +18,7 @@ critic v_i += beta_v delta e_i with replacing eligibility traces e that decay by
 
 from __future__ import annotations
 
+import math
 from collections import OrderedDict
 from dataclasses import dataclass
 
@@ -81,6 +82,9 @@ class DpgCore:
         self._trace = np.zeros(self.memory.capacity)
         self._active: SlotArray = np.empty(0, dtype=np.intp)
         self._cache: OrderedDict[bytes, _Tiles] = OrderedDict()
+        self._last_read: tuple[bytes, FloatArray] | None = None
+        """(input, its outputs) of the last ``policy``, until the weights change: act() at s' reads what
+        the next update() reads at s'."""
         self._q = slice(1, 1 + actions)
         self._mu = slice(1 + actions, 1 + 2 * actions)
 
@@ -125,9 +129,18 @@ class DpgCore:
     def _clip(self, mu: FloatArray) -> FloatArray:
         return np.minimum(np.maximum(mu, -self.action_limit), self.action_limit)
 
+    def _read_at(self, x: FloatArray) -> FloatArray:
+        """``_read`` at input ``x``, reusing the last policy read while the weights are unchanged."""
+        last = self._last_read
+        if last is not None and last[0] == x.tobytes():
+            return last[1]
+        return self._read(self._find(x))
+
     def policy(self, x: FloatArray) -> FloatArray:
         """The actor's action mu(x), clipped to the action limit."""
-        return self._clip(self._read(self._find(x))[self._mu])
+        out = self._read_at(x)
+        self._last_read = (x.tobytes(), out)
+        return self._clip(out[self._mu])
 
     def values(self, x: FloatArray) -> tuple[float, FloatArray, FloatArray]:
         """(V(x), q(x), mu(x)): critic, advantage gradient and clipped actor at input ``x``."""
@@ -162,10 +175,11 @@ class DpgCore:
         deviation = a - self._clip(here[self._mu])
         delta = r - (here[0] + float(q @ deviation))
         if not terminal:
-            there = self._read(self._find(x_next))
+            there = self._read_at(x_next)
             deviation_next = a_next - self._clip(there[self._mu])
             delta += cfg.gamma * (there[0] + float(there[self._q] @ deviation_next))
-        if not np.isfinite(delta):
+        self._last_read = None  # the weights change below
+        if not math.isfinite(delta):
             raise RunError(
                 f"learner: TD error is not finite (reward {r}, action {a.tolist()},"
                 f" next action {a_next.tolist()}); the plant or the task produced a non-finite value"
@@ -265,6 +279,7 @@ class DpgCore:
         self._active = slots.astype(np.intp)
         self._trace[self._active] = values
         self._cache.clear()
+        self._last_read = None
 
     def actor_table(self) -> tuple[KeyArray, npt.NDArray[np.int32], FloatArray]:
         """(keys, tile coords, actor weights) of the tiles the actor needs, sorted by key.

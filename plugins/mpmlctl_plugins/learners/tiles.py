@@ -103,7 +103,7 @@ class TileCoding:
 
     def keys(self, coords: IntArray) -> KeyArray:
         """64-bit keys (masked to the key space) of tiles given by rows of ``coords`` (wrapping uint64)."""
-        keys: KeyArray = (coords.view(np.uint64) * self.multipliers).sum(axis=1, dtype=np.uint64)
+        keys: KeyArray = coords.view(np.uint64) @ self.multipliers  # integer: the same sum in any order
         return keys if self._full_keys else keys & self.key_mask
 
 
@@ -139,9 +139,9 @@ class TileMemory:
     def find(self, keys: KeyArray, coords: IntArray) -> SlotArray:
         """Slots of the given tiles; 0 for tiles never touched. Does not allocate."""
         slots = np.fromiter(map(self._slots.get, keys.tolist(), _ZEROS), dtype=np.intp, count=len(keys))
-        same = (self._coords[slots] == coords).all(axis=1)
-        if not same.all():
-            for row in np.flatnonzero(~same):
+        stored = self._coords[slots]
+        if not (stored == coords).all():
+            for row in np.flatnonzero(~(stored == coords).all(axis=1)):
                 if slots[row]:  # the key is held by another tile: follow the probe sequence
                     slots[row] = self._locate(int(keys[row]), coords[row])[0]
         return slots

@@ -172,3 +172,16 @@ def test_snapshot_restore_is_exact_and_validated() -> None:
         twin.restore({**snap, "trace_slots": np.ones_like(snap["trace_slots"])})
     with pytest.raises(RunError, match="integer"):
         twin.restore({**snap, "tile_coords": snap["tile_coords"] + 0.5})
+
+
+def test_a_policy_read_is_not_reused_once_the_weights_have_changed() -> None:
+    """act() at s' and the next update() share one read of s'; a plant at rest (s' = s) must not see stale weights."""
+    core, fresh = make_core(), make_core()
+    s = state(0)
+    a = np.array([0.2, -0.1, 0.05, 0.0])
+    for k in range(3):
+        mu = core.policy(s)  # the read the next update reuses at s' = s
+        delta = core.update(s, a, -0.5, s, mu, terminal=False)
+        fresh.update(s, a, -0.5, s, fresh.values(s)[2], terminal=False)  # never reads through policy()
+        np.testing.assert_array_equal(core.policy(s), fresh.values(s)[2])
+        assert delta != 0.0 and core.policy(s).any() == bool(k)  # the actor moves from the second update on
