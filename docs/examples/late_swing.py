@@ -5,6 +5,7 @@ can put the paper's value inside its swing, so that where the runs stop decides 
 
     python docs/examples/late_swing.py sweeps/table1/ideal-cal/runs
     python docs/examples/late_swing.py sweeps/table1/coulomb-cal-g099/runs --window 200000
+    python docs/examples/late_swing.py sweeps/table1/ideal-cal/runs --curve   # and the mean at every pair
 
 Means are over the runs, of each run's test pair as ``mpmlctl eval`` takes it (L and RMSE in Table I's
 units, x10 and x10^4); only test pairs that every run has recorded are counted.
@@ -61,10 +62,21 @@ def late_swing(runs: list[dict[int, dict[str, float]]], window: int) -> dict[str
     return swings
 
 
+def curve(runs: list[dict[int, dict[str, float]]]) -> list[tuple[int, dict[str, float], dict[str, float]]]:
+    """At every test pair that all ``runs`` recorded: (step, mean of each measure, its standard deviation)."""
+    rows = []
+    for step in sorted(set.intersection(*(set(pairs) for pairs in runs))):
+        values = {key: np.array([pairs[step][key] for pairs in runs]) for key in MEASURES}
+        sd = {key: float(v.std(ddof=1)) if v.size > 1 else 0.0 for key, v in values.items()}
+        rows.append((step, {key: float(v.mean()) for key, v in values.items()}, sd))
+    return rows
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("folders", nargs="+", type=Path)
     parser.add_argument("--window", type=int, default=400_000, help="learning steps (default 400000)")
+    parser.add_argument("--curve", action="store_true", help="also print the mean (and sd over the runs) at every pair")
     args = parser.parse_args()
     for folder in args.folders:
         runs = [pair_values(read_csv(run / "metrics.csv")) for run in runs_under(folder)]
@@ -77,6 +89,9 @@ def main() -> None:
                 f"  {key:6s} final {s.final:.3f}; lowest {s.low:.3f} at {s.low_step:,}, highest {s.high:.3f} at"
                 f" {s.high_step:,} (a spread of {spread:.1f} % of the final)"
             )
+        if args.curve:
+            for step, mean, sd in curve(runs):
+                print(f"  {step:>9,}  " + "  ".join(f"{k} {mean[k]:.3f} (sd {sd[k]:.3f})" for k in MEASURES))
 
 
 if __name__ == "__main__":

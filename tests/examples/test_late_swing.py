@@ -5,6 +5,7 @@ from __future__ import annotations
 import importlib.util
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 SCRIPT = Path(__file__).resolve().parents[2] / "docs" / "examples" / "late_swing.py"
@@ -38,6 +39,15 @@ def test_the_swing_is_over_the_window_and_the_pairs_every_run_has() -> None:
     wide = late_swing.late_swing([one, two], window=1000)
     assert (wide["squats"].high, wide["squats"].low) == (3.5, 3.0)  # step 100 counts now
     assert wide["L_u"].high == pytest.approx(9.0)
+
+
+def test_the_curve_is_the_mean_and_spread_at_every_common_pair() -> None:
+    one = late_swing.pair_values(recorded((100, 6, 0.9, 1e-4), (200, 8, 0.5, 3e-4)))
+    two = late_swing.pair_values(recorded((100, 6, 0.9, 1e-4), (200, 6, 0.8, 3e-4), (300, 9, 0.1, 9e-4)))
+    (first, mean_1, sd_1), (second, mean_2, sd_2) = late_swing.curve([one, two])
+    assert (first, second) == (100, 200) and sd_1["L_u"] == 0.0 and mean_1["squats"] == 3.0
+    assert mean_2["L_u"] == pytest.approx(6.5) and sd_2["L_u"] == pytest.approx(np.std([5.0, 8.0], ddof=1))
+    assert mean_2["squats"] == 3.5 and sd_2["squats"] == pytest.approx(np.std([4.0, 3.0], ddof=1))
 
 
 def test_runs_without_a_common_pair_are_refused() -> None:
