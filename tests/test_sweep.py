@@ -71,6 +71,7 @@ def local_sweep(tmp_path_factory: pytest.TempPathFactory) -> Path:
     profile.write_text(BASE.replace('plugin = "pd"', 'plugin = "nmpc"'))
     result = CliRunner().invoke(app, ["sweep", "-p", str(profile), *GRID, "--jobs", "2", "--out", str(folder / "sw")])
     assert result.exit_code == 0, result.output
+    (folder / "output.txt").write_text(result.output)
     return folder / "sw"
 
 
@@ -88,6 +89,14 @@ def test_local_grid_makes_one_run_folder_per_cell(local_sweep: Path) -> None:
     dpg_profile = (local_sweep / "profiles" / "base-dpg-sigma0.1.toml").read_text()
     assert "[controller]" not in dpg_profile and "ou_sigma = 0.1" in dpg_profile
     assert "failure_reward = -100.0" in dpg_profile  # dpg's own default, not the base mpml's "signal"
+
+
+def test_a_log_file_sees_a_progress_line_for_each_finished_cell(local_sweep: Path) -> None:
+    output = (local_sweep.parent / "output.txt").read_text().splitlines()
+    lines = [line for line in output if line.startswith("sweep: step")]  # not a terminal: plain lines
+    done = [int(line.split("cells ")[1].split("/")[0]) for line in lines]
+    assert done[0] == 0 and done == sorted(done) and len(lines) >= 3  # a line whenever a cell finished
+    assert lines[-1].startswith(f"sweep: step {8 * 120:,}/{8 * 120:,} (100.0 %), cells 8/8 done, 0 running, 0 failed")
 
 
 @pytest.mark.parametrize(("first", "second"), list(itertools.permutations(("cal", "mpml", "dpg"), 2)))

@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 import os
 import time
+from datetime import timedelta
 from pathlib import Path
 
 import typer
@@ -17,6 +18,9 @@ from mpmlctl.profiles import learns, load_profile
 from mpmlctl.registry import load_plugin
 from mpmlctl.sweep import SIGMA_KEY, Counts, Sweep, parse_grid, run_local
 from mpmlctl.training import check_steps
+
+LOG_PERIOD_S = 60.0
+"""Where the display is not a terminal (a log file), a progress line at least this often, s."""
 
 
 def _csv(text: str | None) -> list[str]:
@@ -145,23 +149,32 @@ def sweep_command(
     ) as bar:
         task = bar.add_task("sweep", total=total, cells="", rate=0.0)
         start, first = time.monotonic(), None
+        logged_at, logged_done = -math.inf, -1
 
-        def show(c: Counts) -> None:
-            nonlocal first
+        def show(c: Counts, final: bool = False) -> None:
+            nonlocal first, logged_at, logged_done
             first = c.steps if first is None else first
-            rate = (c.steps - first) / max(time.monotonic() - start, 1e-9)
-            bar.update(
-                task,
-                completed=c.steps,
-                rate=rate,
-                cells=f"cells {c.done}/{len(sweep.cells)} done, {c.running} running, {c.failed} failed",
-            )
+            now = time.monotonic()
+            rate = (c.steps - first) / max(now - start, 1e-9)
+            cells = f"cells {c.done}/{len(sweep.cells)} done, {c.running} running, {c.failed} failed"
+            bar.update(task, completed=c.steps, rate=rate, cells=cells)
+            log_line = not console.is_terminal and not json_out  # a log file sees each finished cell, and time pass
+            if log_line and (final or c.done != logged_done or now - logged_at >= LOG_PERIOD_S):
+                logged_at, logged_done = now, c.done
+                remaining = total - c.steps
+                left = f", about {timedelta(seconds=round(remaining / rate))} left" if rate > 0 < remaining else ""
+                console.print(
+                    f"sweep: step {c.steps:,}/{total:,} ({100 * c.steps / max(total, 1):.1f} %), {cells},"
+                    f" {rate:,.0f} steps/s{left}",
+                    markup=False,
+                    highlight=False,
+                )
 
         if executor == "ray":
             result = run_ray(sweep, address, jobs, retries, show)
         else:
             result = run_local(sweep, jobs, retries, show, batch)
-        show(result)
+        show(result, final=True)
     print_summary(sweep.folder, json_out)
     if result.failed:
         raise typer.Exit(1)
