@@ -47,21 +47,6 @@ def pair_values(rows: list[dict[str, str]]) -> dict[int, dict[str, float]]:
     return pairs
 
 
-def late_swing(runs: list[dict[int, dict[str, float]]], window: int) -> dict[str, Swing]:
-    """The swing of each measure's mean over ``runs`` (from ``pair_values``) in the last ``window`` steps."""
-    common = sorted(set.intersection(*(set(pairs) for pairs in runs)))
-    if not common:
-        raise SystemExit("the runs have no test pair in common")
-    last = common[-1]
-    steps = [s for s in common if s >= last - window]
-    swings = {}
-    for key in MEASURES:
-        means = np.array([np.mean([pairs[s][key] for pairs in runs]) for s in steps])
-        low, high = int(np.argmin(means)), int(np.argmax(means))
-        swings[key] = Swing(float(means[-1]), float(means[low]), steps[low], float(means[high]), steps[high])
-    return swings
-
-
 def curve(runs: list[dict[int, dict[str, float]]]) -> list[tuple[int, dict[str, float], dict[str, float]]]:
     """At every test pair that all ``runs`` recorded: (step, mean of each measure, its standard deviation)."""
     rows = []
@@ -70,6 +55,20 @@ def curve(runs: list[dict[int, dict[str, float]]]) -> list[tuple[int, dict[str, 
         sd = {key: float(v.std(ddof=1)) if v.size > 1 else 0.0 for key, v in values.items()}
         rows.append((step, {key: float(v.mean()) for key, v in values.items()}, sd))
     return rows
+
+
+def late_swing(runs: list[dict[int, dict[str, float]]], window: int) -> dict[str, Swing]:
+    """The swing of each measure's mean over ``runs`` (from ``pair_values``) in the last ``window`` steps."""
+    rows = curve(runs)
+    if not rows:
+        raise SystemExit("the runs have no test pair in common")
+    recent = [(step, mean) for step, mean, _ in rows if step >= rows[-1][0] - window]
+    swings = {}
+    for key in MEASURES:
+        means = [mean[key] for _, mean in recent]
+        low, high = int(np.argmin(means)), int(np.argmax(means))
+        swings[key] = Swing(means[-1], means[low], recent[low][0], means[high], recent[high][0])
+    return swings
 
 
 def main() -> None:
