@@ -158,7 +158,7 @@ def sweep_command(
             rate = (c.steps - first) / max(now - start, 1e-9)
             cells = f"cells {c.done}/{len(sweep.cells)} done, {c.running} running, {c.failed} failed"
             bar.update(task, completed=c.steps, rate=rate, cells=cells)
-            log_line = not console.is_terminal and not json_out  # a log file sees each finished cell, and time pass
+            log_line = not console.is_terminal and not json_out  # a log file: a line per finished cell, and a minute's
             if log_line and (final or c.done != logged_done or now - logged_at >= LOG_PERIOD_S):
                 logged_at, logged_done = now, c.done
                 remaining = total - c.steps
