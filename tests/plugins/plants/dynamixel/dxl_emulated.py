@@ -135,10 +135,15 @@ def fast_config(port: str, **overrides: Any) -> DynamixelConfig:
 
 
 class Hold:
-    """A joint PID standing in for the NMPC: holds Leo at ``target``. Soft (20 V/rad, about 11 rad/s with the
-    back-EMF damping) so that it stays stable through the test machine's stalls of up to 0.1 s."""
+    """A joint PID standing in for the NMPC: holds Leo at ``target``.
 
-    KP, KI, KD = 20.0, 20.0, 0.3
+    The gains sit in the middle of the stable range. Measured with the PyBullet plant in lockstep (thermal
+    friction, shoulder PD, 0.024 rad/s velocity steps) over 900 steps, with the command applied 0 or 1 period
+    late (the emulator ticks on its own clock) and with 0.1-0.15 s stalls: 10-20 V/rad lets Leo sag and
+    rock on its foot until it falls, 50 V/rad oscillates when late and stalled, 30-40 V/rad holds within
+    0.01 rad in every case."""
+
+    KP, KI, KD = 30.0, 20.0, 0.6
 
     def __init__(self, target: np.ndarray = STANDING, dt: float = 0.03) -> None:
         self.target = np.asarray(target, dtype=np.float64)
