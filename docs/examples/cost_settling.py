@@ -2,7 +2,8 @@
 tolerance of a final value, read from the runs' metrics.csv (docs/results.md, "Learning speed").
 
     python docs/examples/cost_settling.py sweeps/table1/coulomb-cal/runs
-    python docs/examples/cost_settling.py runs/curves/coulomb-mpml --final 0.555,0.419
+    python docs/examples/cost_settling.py sweeps/table1/coulomb-mpml/runs
+    python docs/examples/cost_settling.py runs/cut-short --final 0.555,0.417
 
 The final value is each run's last test (or ``--final L_u,L_l`` for all runs, for runs cut short of
 their end); mean and 95% CI over the runs.
