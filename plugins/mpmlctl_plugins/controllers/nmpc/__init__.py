@@ -26,10 +26,12 @@ __all__ = ["NmpcConfig", "NmpcController", "Weights"]
 class NmpcController:
     """Nominal controller: one real-time iteration per ``act`` on the idealized Leo model.
 
-    ``act`` returns the first control of the improved plan. When the QP fails, an input or the QP data
-    is not finite, or the step exceeds ``max_step_ms``, it returns the first control of the shifted
-    previous plan instead and reports ``info["fallback"] = 1``. The output is always finite and within
-    +-``u_max`` V.
+    ``act`` returns the first control of the improved plan. When the QP fails or the QP data or the new
+    plan is not finite, the iterate is lost (a diverged plan stays diverged when it is only shifted):
+    it restarts from the measured state as at ``reset`` and returns the first control of that plan.
+    When the input is not finite, or the step exceeds ``max_step_ms``, it returns the first control of
+    the shifted previous plan. Either way it reports ``info["fallback"] = 1`` (``"restart"`` = 1 for
+    a restart). The output is always finite and within +-``u_max`` V.
 
     With a ``disturbance`` in observer mode, each ``act`` first updates the estimate from the last step
     (this controller's command and where the plant went); in learned mode ``update`` learns it from the
@@ -83,13 +85,11 @@ class NmpcController:
             if self._observes:
                 self.disturbance.clear()
             self.rti.model_params[:] = self.disturbance.params
-        self.rti.initialize(x0 if np.all(np.isfinite(x0)) else np.zeros_like(x0))
+        finite = bool(np.all(np.isfinite(x0)))
+        start = x0 if finite else np.zeros_like(x0)
+        iterations = self.rti.cold_start(start, h_ref, self.config.init_iterations if finite else 0)
         self._fallbacks = 0
         self._started = True
-        iterations = 0
-        if np.all(np.isfinite(x0)):
-            for _ in range(self.config.init_iterations):
-                iterations += self.rti.iterate(x0, h_ref).qp_iter
         self._info = {"fallback": 0.0, "fallback_total": 0.0, "qp_iter": float(iterations)}
 
     def act(self, obs: Observation, h_ref: float) -> FloatArray:
@@ -180,6 +180,12 @@ class NmpcController:
         elapsed = time.perf_counter() - start
         for i, (ctrl, rti, report) in enumerate(zip(controllers, rtis, reports, strict=True)):
             rti.plan[:] = plans[i]
+            restart = report is not None and not report.success and not timed_out[i]
+            if restart:  # the iterate is lost: a cold one at the measured state, as at reset
+                rti.cold_start(measured[i, :8], measured[i, 8], cfg.init_iterations)
+                u_prev[i] = np.clip(rti.U[0], -cfg.u_max, cfg.u_max)
+                rti.u_prev[:] = u_prev[i]
+                Rti.shift(rti.theta, rti.X[None], rti.U[None])
             if ctrl._observes:
                 ctrl._last[:8], ctrl._last[8:] = measured[i, :8], u_prev[i]
             fallback = report is None or not report.success or timed_out[i]
@@ -188,6 +194,7 @@ class NmpcController:
                 "fallback": float(fallback),
                 "fallback_total": float(ctrl._fallbacks),
                 "timeout": float(timed_out[i]),
+                "restart": float(restart),
                 "qp_iter": float(report.qp_iter if report else 0),
                 "step_norm": report.step_norm if report else 0.0,
                 "defect": report.defect if report else 0.0,

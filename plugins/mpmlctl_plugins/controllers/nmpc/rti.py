@@ -167,6 +167,11 @@ class Rti:
         self.u_prev[:] = self.U[0]
         self.qp.reset()
 
+    def cold_start(self, x0: FloatArray, h_ref: float, iterations: int) -> int:
+        """``initialize`` at x0, then ``iterations`` iterations; returns the QP iterations they took."""
+        self.initialize(x0)
+        return sum(self.iterate(x0, h_ref).qp_iter for _ in range(iterations))
+
     def iterate(self, x0: FloatArray, h_ref: float) -> StepReport:
         """One iteration for this iterate alone (a batch of one), the step taken unless it failed."""
         it = iterate([self], self.plan[None], x0[None], np.array([h_ref]))

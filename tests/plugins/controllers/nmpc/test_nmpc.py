@@ -8,11 +8,12 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-from mpmlctl_plugins.controllers.nmpc import NmpcConfig, NmpcController
+from mpmlctl_plugins.controllers.nmpc import NmpcConfig, NmpcController, ocp
 from mpmlctl_plugins.controllers.nmpc.qp import QpResult
 from pydantic import ValidationError
 
 from mpmlctl.conformance import check_controller
+from mpmlctl.contracts import Observation
 from mpmlctl.leo import params
 from mpmlctl.registry import load_plugin
 
@@ -113,35 +114,65 @@ def test_fallback_on_nan_state(controller: NmpcController) -> None:
     assert controller.info["fallback_total"] == total + 1
 
 
-def test_fallback_on_qp_failure(controller: NmpcController, monkeypatch: pytest.MonkeyPatch) -> None:
+def _restarted(make_controller: Callable[..., NmpcController], obs: Observation, h_ref: float) -> np.ndarray:
+    """What a restart must return: the first control of a controller freshly reset at ``obs``."""
+    fresh = make_controller()
+    fresh.reset(obs, h_ref)
+    return _expected_fallback(fresh)
+
+
+def test_qp_failure_restarts_from_the_measured_state(
+    controller: NmpcController, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A failed iteration loses the iterate (before 2026-12-18 it was only shifted, and a diverged plan
+    stayed diverged: Fig. 4's CAL at sigma 0.25 fell after runs of fallbacks). Here every QP fails, so
+    the restart's iterations fail too and leave the cold iterate: the holding voltage at the measured state."""
     controller.reset(observation(SITTING), params.H_HIGH)
     controller.act(observation(SITTING), params.H_HIGH)
-    expected = _expected_fallback(controller)
-    plan = controller.rti.X.copy()
     monkeypatch.setattr(controller.rti.qp, "solve", lambda qp: QpResult(np.full(qp.g.size, np.nan), False, 7))
-    u = controller.act(observation(SITTING), params.H_HIGH)
-    assert np.array_equal(u, expected)
-    assert controller.info["fallback"] == 1.0 and controller.info["qp_iter"] == 7.0
-    # The failed iteration left the plan alone (it was only shifted).
-    shifted = plan.copy()
-    shifted[:-1] += controller.rti.theta * (plan[1:] - plan[:-1])
-    np.testing.assert_array_equal(controller.rti.X, shifted)
+    x = SITTING + 0.01
+    u = controller.act(observation(x), params.H_HIGH)
+    hold = np.clip(ocp.hold_voltage(controller.rti.rhs, x), -controller.config.u_max, controller.config.u_max)
+    np.testing.assert_array_equal(u, hold)
+    assert controller.info["fallback"] == 1.0 and controller.info["restart"] == 1.0
+    assert controller.info["qp_iter"] == 7.0
+    np.testing.assert_array_equal(controller.rti.X, np.tile(x, (controller.rti.n + 1, 1)))
 
 
-def test_fallback_on_non_finite_linearisation(controller: NmpcController, monkeypatch: pytest.MonkeyPatch) -> None:
+def test_a_diverged_plan_is_restarted_as_at_reset(
+    controller: NmpcController, make_controller: Callable[..., NmpcController]
+) -> None:
+    """A plan whose integration overflows (as after a huge QP step) gives non-finite QP data; the
+    controller then plans afresh from the measurement, exactly as ``reset`` does, and recovers."""
     controller.reset(observation(STANDING), params.H_LOW)
     controller.act(observation(STANDING), params.H_LOW)
-    expected = _expected_fallback(controller)
-    real = controller.rti.batched
+    controller.rti.X[1:, 4:] = 1e150  # node rates no integrator survives
+    u = controller.act(observation(STANDING), params.H_LOW)
+    assert controller.info["fallback"] == 1.0 and controller.info["restart"] == 1.0
+    np.testing.assert_array_equal(u, _restarted(make_controller, observation(STANDING), params.H_LOW))
+    controller.act(observation(STANDING), params.H_LOW)
+    assert controller.info["fallback"] == 0.0 and controller.info["restart"] == 0.0
 
-    def poisoned(inputs: list[np.ndarray]) -> list[np.ndarray]:
+
+def test_non_finite_linearisation_restarts(
+    controller: NmpcController, make_controller: Callable[..., NmpcController], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    controller.reset(observation(STANDING), params.H_LOW)
+    controller.act(observation(STANDING), params.H_LOW)
+    real = controller.rti.batched
+    calls = []
+
+    def poisoned_once(inputs: list[np.ndarray]) -> list[np.ndarray]:
         out = real(inputs)
-        out[0][0, 3] = np.inf  # one sensitivity entry (output 0 of the only instance)
+        if not calls:
+            out[0][0, 3] = np.inf  # one sensitivity entry (output 0 of the only instance)
+        calls.append(1)
         return out
 
-    monkeypatch.setattr(controller.rti, "batched", poisoned)
+    monkeypatch.setattr(controller.rti, "batched", poisoned_once)
     u = controller.act(observation(STANDING), params.H_LOW)
-    assert np.array_equal(u, expected) and controller.info["fallback"] == 1.0
+    assert controller.info["fallback"] == 1.0 and controller.info["restart"] == 1.0
+    np.testing.assert_array_equal(u, _restarted(make_controller, observation(STANDING), params.H_LOW))
 
 
 def test_fallback_on_time_out(make_controller: Callable[..., NmpcController]) -> None:
