@@ -181,14 +181,17 @@ class NmpcController:
         for i, (ctrl, rti, report) in enumerate(zip(controllers, rtis, reports, strict=True)):
             rti.plan[:] = plans[i]
             restart = report is not None and not report.success and not timed_out[i]
+            restart_s = 0.0
             if restart:  # the iterate is lost: a cold one at the measured state, as at reset
+                begin = time.perf_counter()
                 rti.cold_start(measured[i, :8], measured[i, 8], cfg.init_iterations)
                 u_prev[i] = np.clip(rti.U[0], -cfg.u_max, cfg.u_max)
                 rti.u_prev[:] = u_prev[i]
                 Rti.shift(rti.theta, rti.X[None], rti.U[None])
+                restart_s = time.perf_counter() - begin
             if ctrl._observes:
                 ctrl._last[:8], ctrl._last[8:] = measured[i, :8], u_prev[i]
-            fallback = report is None or not report.success or timed_out[i]
+            fallback = restart or report is None or timed_out[i]
             ctrl._fallbacks += fallback
             ctrl._info = {
                 "fallback": float(fallback),
@@ -198,7 +201,7 @@ class NmpcController:
                 "qp_iter": float(report.qp_iter if report else 0),
                 "step_norm": report.step_norm if report else 0.0,
                 "defect": report.defect if report else 0.0,
-                "step_ms": 1e3 * (elapsed + offset[i]),
+                "step_ms": 1e3 * (elapsed + offset[i] + restart_s),  # a restart is its own work, like a reset
                 "compiled_ms": 1e3 * compiled_s,
                 "condense_ms": 1e3 * condense_s,
                 "qp_ms": 1e3 * qp_s[i],
