@@ -201,6 +201,8 @@ class NmpcController:
                 "qp_iter": float(report.qp_iter if report else 0),
                 "step_norm": report.step_norm if report else 0.0,
                 "defect": report.defect if report else 0.0,
+                "newton": report.newton if report else 0.0,
+                "refined": float(report.refined) if report else 0.0,
                 "step_ms": 1e3 * (elapsed + offset[i] + restart_s),  # a restart is its own work, like a reset
                 "compiled_ms": 1e3 * compiled_s,
                 "condense_ms": 1e3 * condense_s,

@@ -45,6 +45,13 @@ class NmpcConfig(BaseModel):
     newton_iterations: int = Field(
         3, ge=1, le=20, description="Simplified Newton iterations per Radau step (ignored by rk4), 1."
     )
+    newton_tolerance: float | None = Field(
+        2.0,
+        gt=0.0,
+        description="Radau only: when an interval's last simplified-Newton correction (times the step) exceeds "
+        "this, the iterate is linearised again with 4x the integrator steps and one more Newton iteration "
+        "(None = never), rad/s.",
+    )
     init_iterations: int = Field(10, ge=0, le=200, description="RTI iterations at episode start (reset), 1.")
     control_period: float = Field(
         params.CONTROL_PERIOD, gt=0.0, description="Time between two act() calls, used by the shift, s."
@@ -123,6 +130,13 @@ class NmpcConfig(BaseModel):
         if self.disturbance is not None:
             parts.append("learned model" if self.learns else "offset-free")
         return ", ".join(parts)
+
+    @property
+    def refined(self) -> NmpcConfig:
+        """The integrator that ``newton_tolerance`` falls back to: 4x the steps, one more Newton iteration."""
+        return self.model_copy(
+            update={"integrator_steps": 4 * self.integrator_steps, "newton_iterations": self.newton_iterations + 1}
+        )
 
     @property
     def interval_s(self) -> float:

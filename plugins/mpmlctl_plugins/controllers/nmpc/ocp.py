@@ -154,6 +154,7 @@ def _radau_interval(rhs: ca.Function, cfg: NmpcConfig, sensitivities: bool = Tru
         )
 
     a0, J0 = acc(ca.vertcat(q, v), u, *p)
+    unconverged: Any = 0  # the largest last Newton correction times h, rad/s
     for _ in range(cfg.integrator_steps):
         factors = lu(newton_matrix([J0[:, :NQ]] * s, [J0[:, NQ:NX]] * s))
         kv = [a0] * s
@@ -161,6 +162,7 @@ def _radau_interval(rhs: ca.Function, cfg: NmpcConfig, sensitivities: bool = Tru
             g = ca.vertcat(*[kv[i] - acc_value(ca.vertcat(*st), u, *p) for i, st in enumerate(stages(q, v, kv))])
             step = solve1(factors, g)
             kv = [kv[i] - step[NQ * i : NQ * (i + 1)] for i in range(s)]
+        unconverged = ca.fmax(unconverged, h * ca.mmax(ca.fabs(step)))
         st = stages(q, v, kv)
         if not sensitivities:
             q, v = st[-1]
@@ -180,7 +182,8 @@ def _radau_interval(rhs: ca.Function, cfg: NmpcConfig, sensitivities: bool = Tru
         S = ca.vertcat(Sq + h * Sv + h * h * combine(A2[-1], dk), Sv + h * combine(A[-1], dk))
     if not sensitivities:
         return ca.Function("interval_end", [x, u, *p], [ca.vertcat(q, v)], ["x", "u", *_p_name(p)], ["x_next"])
-    return ca.Function("interval", [x, u, *p], [ca.vertcat(q, v), S], ["x", "u", *_p_name(p)], ["x_next", "sens"])
+    outputs = [ca.vertcat(q, v), S, unconverged]
+    return ca.Function("interval", [x, u, *p], outputs, ["x", "u", *_p_name(p)], ["x_next", "sens", "newton"])
 
 
 def _p_name(p: list[Any]) -> list[str]:
@@ -230,7 +233,7 @@ def linearization(rhs: ca.Function, cfg: NmpcConfig) -> ca.Function:
     U = ca.MX.sym("U", NU, n)
     href = ca.MX.sym("h_ref")
     P = param_symbols(rhs, ca.MX, "P")  # the model parameter, one for the horizon
-    Xn, sens = interval_function(rhs, cfg).map(n)(X[:, :n], U, *[ca.repmat(p, 1, n) for p in P])
+    Xn, sens, *newton = interval_function(rhs, cfg).map(n)(X[:, :n], U, *[ca.repmat(p, 1, n) for p in P])
     gaps = Xn - X[:, 1:]
     m = NX + NU
     S = ca.horzcat(
@@ -243,9 +246,10 @@ def linearization(rhs: ca.Function, cfg: NmpcConfig) -> ca.Function:
     R = ca.horzcat(*[sqrt_w[k] * ca.horzcat(r_x[:, NX * k : NX * (k + 1)], r[:, k]) for k in range(n)])
     C = ca.horzcat(*[ca.diag(inv_scale) @ ca.horzcat(c_x[:, NX * k : NX * (k + 1)], c[:, k]) for k in range(n)])
     defect = ca.mmax(ca.fabs(gaps))
-    outputs = [ca.densify(o) for o in (S, R, C, defect)]
+    unconverged = ca.mmax(newton[0]) if newton else ca.MX(0)
+    outputs = [ca.densify(o) for o in (S, R, C, defect, unconverged)]
     names = ["X", "U", "h_ref", *["P"] * len(P)]
-    return ca.Function("nmpc_linearize", [X, U, href, *P], outputs, names, ["S", "R", "C", "defect"])
+    return ca.Function("nmpc_linearize", [X, U, href, *P], outputs, names, ["S", "R", "C", "defect", "newton"])
 
 
 def hold_voltage(rhs: ca.Function, x: np.ndarray, p: np.ndarray | None = None) -> np.ndarray:

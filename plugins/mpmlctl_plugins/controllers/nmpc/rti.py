@@ -38,19 +38,33 @@ class StepReport(NamedTuple):
     """max |du| of the QP step, V (0 on failure)."""
     defect: float
     """max |x_{k+1} - F(x_k, u_k)| of the iterate before the step (shooting gaps), rad or rad/s."""
+    newton: float
+    """The integrator's last simplified-Newton correction, largest over the intervals, times the step: rad/s."""
+    refined: bool
+    """``newton`` exceeded ``newton_tolerance``: the iterate was linearised again on ``cfg.refined``."""
+
+
+class Machinery(NamedTuple):
+    rhs: ca.Function
+    """The model's right-hand side: the idealized Leo, with ``model_friction`` if any, as ``rhs(x, u)``;
+    with a disturbance ``rhs(x, u, p)``, p the disturbance's parameters (``Rti.model_params``)."""
+    batched: Batched
+    """The compiled linearisation, any batch size."""
+    refined: Batched | None
+    """The same on ``cfg.refined``'s finer integrator (None without ``newton_tolerance``)."""
+    condenser: Condenser
 
 
 @functools.lru_cache(maxsize=8)
-def machinery(cfg: NmpcConfig) -> tuple[ca.Function, Batched, Condenser]:
-    """The model's right-hand side, the compiled linearisation (any batch size) and the condenser, once per config.
-
-    The model is the idealized Leo, with ``model_friction`` if any, as ``rhs(x, u)``; with a disturbance it is
-    ``rhs(x, u, p)``, p the disturbance's parameters (``Rti.model_params``).
-    """
+def machinery(cfg: NmpcConfig) -> Machinery:
+    """What every controller of one config shares, made once per config."""
     rhs = leo_rhs(cfg.model_friction)
     if cfg.disturbance is not None:
         rhs = disturbed_rhs(rhs, cfg.disturbance)
-    return rhs, Batched(ocp.linearization(rhs, cfg), cfg.compile), Condenser(cfg)
+    refined = None
+    if cfg.newton_tolerance is not None and cfg.integrator == "radau":
+        refined = Batched(ocp.linearization(rhs, cfg.refined), cfg.compile)
+    return Machinery(rhs, Batched(ocp.linearization(rhs, cfg), cfg.compile), refined, Condenser(cfg))
 
 
 @dataclass
@@ -96,6 +110,13 @@ def _iterate(rtis: Sequence[Rti], plans: FloatArray, x0: FloatArray, h_ref: Floa
     if rtis[0].model_params.size:
         inputs.append(np.array([r.model_params for r in rtis]))
     lin = rtis[0].batched(inputs)
+    newton = lin[4][:, 0].tolist()
+    rough = [i for i, value in enumerate(newton) if not value <= cfg.newton_tolerance] if cfg.newton_tolerance else []
+    refined_by = rtis[0].machinery.refined
+    if rough and refined_by is not None:  # the Newton iterations did not converge: an integration to trust
+        lin = [np.array(out) for out in lin]  # own copies: the compiled buffers are reused by the next call
+        for out, fine in zip(lin, refined_by([np.ascontiguousarray(a[rough]) for a in inputs]), strict=True):
+            out[rough] = fine
     compiled = time.perf_counter()
     batch = rtis[0].condenser.condense(x0, X, U, u_prev, lin)
     condensed = time.perf_counter()
@@ -126,12 +147,15 @@ def _iterate(rtis: Sequence[Rti], plans: FloatArray, x0: FloatArray, h_ref: Floa
     np.minimum(np.maximum(new_U, -cfg.u_max, out=new_U), cfg.u_max, out=new_U)
     step_norm = np.abs(steps[:, 1:]).max(axis=1).tolist()
     defect = batch.defect.tolist()
+    refined = [i in rough and refined_by is not None for i in range(b)]
     ok = [s and f for s, f in zip(solved, finite, strict=True)]
     reports = []
     for i, rti in enumerate(rtis):
         if solved[i] and not finite[i]:
             rti.qp.reset()
-        reports.append(StepReport(ok[i], iterations[i], step_norm[i] if ok[i] else 0.0, defect[i]))
+        reports.append(
+            StepReport(ok[i], iterations[i], step_norm[i] if ok[i] else 0.0, defect[i], newton[i], refined[i])
+        )
     condense_s = condensed - compiled + time.perf_counter() - expand
     return Iteration(new, ok, reports, compiled - start, condense_s, qp_s)
 
@@ -148,7 +172,8 @@ class Rti:
     def __init__(self, cfg: NmpcConfig) -> None:
         self.cfg = cfg
         self.n = cfg.intervals
-        self.rhs, self.batched, self.condenser = machinery(cfg)
+        self.machinery = machinery(cfg)
+        self.rhs, self.batched, self.condenser = self.machinery.rhs, self.machinery.batched, self.machinery.condenser
         self.qp = QpSolver(cfg, self.condenser.n_z, self.condenser.n_rows)
         self.plan = np.zeros((self.n + 1) * NX + self.n * NU + NU)
         X, U, u_prev = views(cfg, self.plan[None])

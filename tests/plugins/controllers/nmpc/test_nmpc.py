@@ -175,6 +175,48 @@ def test_non_finite_linearisation_restarts(
     np.testing.assert_array_equal(u, _restarted(make_controller, observation(STANDING), params.H_LOW))
 
 
+@pytest.mark.parametrize("tolerance", [2.0, None], ids=["refined", "never-refined"])
+def test_an_unconverged_integration_is_refined_not_followed(
+    make_controller: Callable[..., NmpcController], tolerance: float | None
+) -> None:
+    """At a state where the default integrator's Newton iterations diverge (test_ocp.THROWN), the
+    controller linearises again on the finer integrator and keeps a sane plan. Without that (before
+    2026-12-21) the diverged integration made a 12 V step to saturated controls, then a restart, and
+    CAL fell at sigma 0.25 in Fig. 4."""
+    from .test_ocp import THROWN
+
+    ctrl = make_controller(newton_tolerance=tolerance)
+    ctrl.reset(observation(np.r_[THROWN[:4], np.zeros(4)]), params.H_LOW)
+    infos, actions = [], []
+    for k in range(3):
+        actions.append(ctrl.act(observation(THROWN, 0.03 * (k + 1)), params.H_LOW))
+        infos.append(dict(ctrl.info))
+    if tolerance is None:
+        assert max(np.abs(a).max() for a in actions) == ctrl.config.u_max
+        assert sum(i["fallback"] for i in infos) >= 1
+        return
+    assert [i["fallback"] for i in infos] == [0.0, 0.0, 0.0]
+    assert infos[1]["refined"] == 1.0 and infos[1]["newton"] > tolerance
+    assert max(np.abs(a).max() for a in actions) < 3.0  # V: the plan of the converged integration
+    assert max(i["defect"] for i in infos) < 0.1
+
+
+def test_the_ordinary_closed_loop_is_never_refined(controller: NmpcController) -> None:
+    """Squats on the idealized model stay far below ``newton_tolerance``: the refinement leaves such
+    runs exactly as they were before it existed."""
+    from mpmlctl_plugins.plants.ideal import IdealPlant, IdealPlantConfig
+
+    plant = IdealPlant(IdealPlantConfig())
+    obs = plant.reset(params.SITTING)
+    controller.reset(obs, params.H_HIGH)
+    worst = 0.0
+    for _ in range(300):
+        obs = plant.step(controller.act(obs, params.H_HIGH))
+        assert controller.info["refined"] == 0.0
+        worst = max(worst, controller.info["newton"])
+    assert worst < controller.config.newton_tolerance / 4  # type: ignore[operator]
+
+
 def test_fallback_on_time_out(make_controller: Callable[..., NmpcController]) -> None:
     ctrl = make_controller(max_step_ms=1e-6)
     ctrl.reset(observation(SITTING), params.H_HIGH)

@@ -55,6 +55,24 @@ def test_radau_sensitivities_match_finite_differences(steps: int, newton: int) -
     assert np.max(np.abs(S - fd)) < 1e-4 * max(1.0, np.max(np.abs(fd)))
 
 
+# Measured in Fig. 4's CAL cell at sigma 0.25 (2026-12-21): exploration had thrown the robot about, and
+# from this state 3 simplified Newton iterations per Radau step do not converge (the arm's rate of
+# -5.3 rad/s dies out within a step under the back-EMF).
+THROWN = np.array([-0.012, -0.585, 0.935, -1.785, -2.252, 4.312, -0.813, -5.302])
+THROWN_U = np.array([0.797, -1.050, -2.215, -0.457])
+
+
+def test_the_last_newton_correction_flags_an_integration_that_did_not_converge() -> None:
+    cfg, rhs = NmpcConfig(), leo_rhs()
+    want = np.asarray(rk4_control_step(rhs, cfg.interval_s, 400)(THROWN, THROWN_U)).ravel()
+    coarse = ocp.interval_function(rhs, cfg)(THROWN, THROWN_U)
+    assert float(coarse[2]) > 100 * cfg.newton_tolerance  # type: ignore[operator]
+    assert np.max(np.abs(np.asarray(coarse[0]).ravel() - want)) > 100.0  # rad/s: the integration is lost
+    fine = ocp.interval_function(rhs, cfg.refined)(THROWN, THROWN_U)
+    assert float(fine[2]) < 1e-2
+    assert np.max(np.abs(np.asarray(fine[0]).ravel() - want)) < 1e-3
+
+
 def test_hold_voltage_keeps_the_robot_still() -> None:
     rhs = leo_rhs()
     for pose in params.START_POSES:
