@@ -320,6 +320,30 @@ def test_act_batch_equals_acting_alone(make_controller: Callable[..., NmpcContro
         assert batch[1].info["fallback"] == (1.0 if step == 2 else 0.0)
 
 
+def test_a_refined_row_of_a_batch_equals_acting_alone(make_controller: Callable[..., NmpcController]) -> None:
+    """Two of three controllers are thrown (test_ocp.THROWN) and refined in one call; each gets what it gets alone."""
+    from .test_ocp import THROWN
+
+    rest = np.r_[THROWN[:4], np.zeros(4)]
+    states = [STANDING, THROWN, THROWN + 0.01]
+    alone = [make_controller() for _ in states]
+    batch = [make_controller() for _ in states]
+    for ctrl in (*alone, *batch):
+        ctrl.reset(observation(rest), params.H_LOW)
+    refined = 0.0
+    for step in range(3):
+        obs = [observation(x, 0.03 * step) for x in states]
+        want = [c.act(o, params.H_LOW) for c, o in zip(alone, obs, strict=True)]
+        got = NmpcController.act_batch(batch, obs, [params.H_LOW] * 3)
+        for a, b, w, g in zip(alone, batch, want, got, strict=True):
+            assert np.array_equal(w, g)
+            assert {k: v for k, v in a.info.items() if k not in TIMING} == {
+                k: v for k, v in b.info.items() if k not in TIMING
+            }
+        refined += batch[1].info["refined"] + batch[2].info["refined"]
+    assert refined >= 2 and batch[0].info["refined"] == 0.0
+
+
 def test_act_batch_checks_every_observation_first(controller: NmpcController) -> None:
     from mpmlctl.contracts import Observation
     from mpmlctl.errors import ActionError
