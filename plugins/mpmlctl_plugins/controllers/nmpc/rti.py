@@ -45,6 +45,8 @@ class StepReport(NamedTuple):
 
 
 class Machinery(NamedTuple):
+    """What every controller of one config shares."""
+
     rhs: ca.Function
     """The model's right-hand side: the idealized Leo, with ``model_friction`` if any, as ``rhs(x, u)``;
     with a disturbance ``rhs(x, u, p)``, p the disturbance's parameters (``Rti.model_params``)."""
@@ -111,9 +113,9 @@ def _iterate(rtis: Sequence[Rti], plans: FloatArray, x0: FloatArray, h_ref: Floa
         inputs.append(np.array([r.model_params for r in rtis]))
     lin = rtis[0].batched(inputs)
     newton = lin[4][:, 0].tolist()
-    rough = [i for i, value in enumerate(newton) if not value <= cfg.newton_tolerance] if cfg.newton_tolerance else []
-    refined_by = rtis[0].machinery.refined
-    if rough and refined_by is not None:  # the Newton iterations did not converge: an integration to trust
+    refined_by, tolerance = rtis[0].machinery.refined, cfg.newton_tolerance
+    rough = [] if refined_by is None or tolerance is None else [i for i, v in enumerate(newton) if not v <= tolerance]
+    if refined_by is not None and rough:  # the Newton iterations did not converge: an integration to trust
         lin = [np.array(out) for out in lin]  # own copies: the compiled buffers are reused by the next call
         for out, fine in zip(lin, refined_by([np.ascontiguousarray(a[rough]) for a in inputs]), strict=True):
             out[rough] = fine
@@ -147,7 +149,7 @@ def _iterate(rtis: Sequence[Rti], plans: FloatArray, x0: FloatArray, h_ref: Floa
     np.minimum(np.maximum(new_U, -cfg.u_max, out=new_U), cfg.u_max, out=new_U)
     step_norm = np.abs(steps[:, 1:]).max(axis=1).tolist()
     defect = batch.defect.tolist()
-    refined = [i in rough and refined_by is not None for i in range(b)]
+    refined = [i in rough for i in range(b)]
     ok = [s and f for s, f in zip(solved, finite, strict=True)]
     reports = []
     for i, rti in enumerate(rtis):
