@@ -125,6 +125,21 @@ def test_summary_table_and_figure(local_sweep: Path, runner: CliRunner) -> None:
     assert (local_sweep / "safety.png").stat().st_size > 10_000
 
 
+def test_one_summary_over_several_sweep_folders(local_sweep: Path, tmp_path: Path, runner: CliRunner) -> None:
+    """Fig. 4's cells run as several sweeps (one per stage or learner) and are shown as one grid."""
+    other = tmp_path / "other"
+    shutil.copytree(local_sweep, other)
+    png = tmp_path / "fig4.png"
+    both = ["--summary", str(local_sweep), "--summary", str(other), "--figure", str(png)]
+    result = runner.invoke(app, ["sweep", *both, "--json"])
+    assert result.exit_code == 0, result.output
+    alone = json.loads(runner.invoke(app, ["sweep", "--summary", str(local_sweep), "--json"]).stdout)
+    assert json.loads(result.stdout) == alone + alone
+    assert png.stat().st_size > 10_000
+    stray = runner.invoke(app, ["sweep", "--figure", str(png)])
+    assert stray.exit_code == 2 and "--figure goes with --summary" in stray.stderr
+
+
 def test_ray_gives_identical_cells(local_sweep: Path, tmp_path: Path, base: Path) -> None:
     pytest.importorskip("ray")
     result = CliRunner().invoke(

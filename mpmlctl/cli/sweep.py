@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 import os
 import time
+from collections.abc import Sequence
 from datetime import timedelta
 from pathlib import Path
 
@@ -33,11 +34,13 @@ def _fmt(mean: float, half: float) -> str:
     return f"{mean:.1f}" + ("" if math.isnan(half) else f" ±{half:.1f}")
 
 
-def print_summary(folder: Path, json_out: bool) -> None:
+def print_summary(folders: Sequence[Path], json_out: bool, figure_path: Path | None = None) -> None:
+    """One table and one figure over the grid points of every folder (the figure: ``figure_path``, by
+    default ``safety.png`` in the first folder)."""
     from mpmlctl.sweep_summary import figure, summarize
 
-    points = summarize(folder)
-    png = figure(points, folder / "safety.png")
+    points = [p for folder in folders for p in summarize(folder)]
+    png = figure(points, figure_path or folders[0] / "safety.png")
     if json_out:
         print_json(
             [
@@ -55,7 +58,8 @@ def print_summary(folder: Path, json_out: bool) -> None:
             ]
         )
         return
-    table = Table(title=f"Sweep {folder}: falls and constraint violations summed over learning episodes")
+    shown = ", ".join(str(f) for f in folders)
+    table = Table(title=f"Sweep {shown}: falls and constraint violations summed over learning episodes")
     for column in ("grid point", "learner", "sigma", "seeds done", "failed", "falls", "violations", "steps"):
         table.add_column(column, justify="left" if column in ("grid point", "learner") else "right")
     for p in sorted(points, key=lambda p: (p.learner, p.sigma, p.profile)):
@@ -71,7 +75,8 @@ def print_summary(folder: Path, json_out: bool) -> None:
         )
     console.print(table)
     console.print(
-        f"± is the 95% confidence half width over seeds; figure: {png}; Table I: mpmlctl eval {folder / 'runs'}"
+        f"± is the 95% confidence half width over seeds; figure: {png}; Table I: mpmlctl eval "
+        + " ".join(str(f / "runs") for f in folders)
     )
 
 
@@ -97,13 +102,20 @@ def sweep_command(
         help="Local: cells per process, trained in lock step (default: the cells spread over --jobs, at most 10).",
     ),
     out: Path | None = typer.Option(None, "--out", help="Sweep folder (default: sweeps/<profile>)."),
-    summary: Path | None = typer.Option(None, "--summary", help="Only print the summary of this sweep folder."),
+    summary: list[Path] | None = typer.Option(
+        None, "--summary", help="Only print the summary of this sweep folder (repeatable: one table over all)."
+    ),
+    figure: Path | None = typer.Option(
+        None, "--figure", help="With --summary: where the figure goes (default: safety.png in the first folder)."
+    ),
     json_out: bool = JSON_OPTION,
 ) -> None:
     """Train every cell of a grid (learner x sigma x seed x --grid), then print the safety summary."""
-    if summary is not None:
-        print_summary(summary, json_out)
+    if summary:
+        print_summary(summary, json_out, figure)
         return
+    if figure is not None:
+        raise ConfigError("--figure goes with --summary DIR")
     if profile is None:
         raise ConfigError("sweep needs --profile NAME (or --summary DIR)")
     if executor not in ("local", "ray"):
@@ -175,6 +187,6 @@ def sweep_command(
         else:
             result = run_local(sweep, jobs, retries, show, batch)
         show(result, final=True)
-    print_summary(sweep.folder, json_out)
+    print_summary([sweep.folder], json_out)
     if result.failed:
         raise typer.Exit(1)
