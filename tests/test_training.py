@@ -6,7 +6,7 @@ import json
 import os
 import signal
 import subprocess
-import time
+import types
 import zipfile
 from collections.abc import Callable
 from pathlib import Path
@@ -287,27 +287,39 @@ def test_a_signal_after_the_last_step_ends_finished_runs_as_done_without_a_resum
 
 
 def test_a_state_slow_to_copy_is_copied_at_fewer_episode_ends_and_the_run_is_the_same(
-    fast_profile: Path, tmp_path: Path
+    fast_profile: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    """An interrupt saves the last copy of the state at an episode end; copies cost at most 5 % of the time."""
+    """An interrupt saves the last copy of the state at an episode end; copies cost at most 5 % of the time.
+
+    The trainer's clock is simulated (each learning episode takes 10 ms, a copy ``copy_s``), so the
+    spacing does not depend on the load of the machine running the test."""
     profile = load_profile(str(fast_profile), ["training.checkpoint_every_episodes=1000"])
+    clock = [0.0]
+    monkeypatch.setattr("mpmlctl.training.time", types.SimpleNamespace(monotonic=lambda: clock[0]))
 
     def trained(name: str, copy_s: float) -> tuple[Any, list[int]]:
         run = RunFolder.create(tmp_path / name, profile.to_toml(), {"profile": profile.name, "seed": 3})
         trainer = Trainer(profile, build_loop(profile), run, seed=3, total_steps=STEPS)
         copied_at: list[int] = []
-        copy = trainer.checkpoint
+        copy, episode = trainer.checkpoint, trainer.learning_episode
 
         def slow_copy() -> Any:
-            time.sleep(copy_s)
+            clock[0] += copy_s
             copied_at.append(trainer.episodes)
             return copy()
 
+        def timed_episode() -> Any:
+            result = yield from episode()
+            clock[0] += 0.01
+            return result
+
         trainer.checkpoint = slow_copy  # type: ignore[method-assign]
+        trainer.learning_episode = timed_episode  # type: ignore[method-assign]
         return trainer.train(), copied_at
 
     quick, quick_copies = trained("quick", 0.0)
     slow, slow_copies = trained("slow", 0.05)  # 1 s between copies; the whole run takes less
-    assert slow_copies == [0, slow.episodes] and len(quick_copies) > quick.episodes / 2
+    assert quick_copies == list(range(quick.episodes + 1))  # a free copy: at every episode end
+    assert slow_copies == [0, slow.episodes]
     assert slow.metrics == quick.metrics and slow.episode_rows == quick.episode_rows
     assert all(np.array_equal(slow.arrays[k], quick.arrays[k]) for k in quick.arrays)
