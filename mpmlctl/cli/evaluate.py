@@ -106,7 +106,7 @@ def _print_table(rows: list[TableRow], paper: bool, recorded: bool, dry_runs: li
     )
     t.add_column("model")
     t.add_column("method")
-    t.add_column("profile")
+    t.add_column("profile", overflow="fold")  # grid points share long prefixes: never cut them
     t.add_column("runs", justify="right")
     for key in COLUMNS:
         t.add_column(HEADERS[key], justify="right")
@@ -140,7 +140,7 @@ def _print_per_run(rows: list[TableRow]) -> None:
     t = Table(title="Per run: final squats, and learning steps to the first test pair with 3 squats")
     t.add_column("model")
     t.add_column("method")
-    t.add_column("profile")
+    t.add_column("profile", overflow="fold")  # grid points share long prefixes: never cut them
     t.add_column("runs", justify="right")
     t.add_column("squats of each run")
     t.add_column("min", justify="right")
