@@ -117,8 +117,9 @@ def _iterate(rtis: Sequence[Rti], plans: FloatArray, x0: FloatArray, h_ref: Floa
     rough = [] if refined_by is None or tolerance is None else [i for i, v in enumerate(newton) if not v <= tolerance]
     if refined_by is not None and rough:  # the Newton iterations did not converge: an integration to trust
         lin = [np.array(out) for out in lin]  # own copies: the compiled buffers are reused by the next call
-        for out, fine in zip(lin, refined_by([np.ascontiguousarray(a[rough]) for a in inputs]), strict=True):
-            out[rough] = fine
+        for i in rough:  # one row at a time: the size built with the controller, never a compile mid-run
+            for out, fine in zip(lin, refined_by([a[i : i + 1] for a in inputs]), strict=True):
+                out[i] = fine[0]
     compiled = time.perf_counter()
     batch = rtis[0].condenser.condense(x0, X, U, u_prev, lin)
     condensed = time.perf_counter()
