@@ -28,6 +28,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from mpmlctl.contracts import FloatArray, State
 from mpmlctl.errors import ActionError, RunError
+from mpmlctl_plugins.learners.kernels import copdac_step, mean_of_rows, tile_names
 from mpmlctl_plugins.learners.tiles import IntArray, KeyArray, SlotArray, TileCoding, TileMemory
 
 _CORE_STATE = ("tile_widths", "tile_coords", "weights", "trace_slots", "trace_values", "collisions")
@@ -80,13 +81,19 @@ class DpgCore:
         # Columns: [V | q (actions) | mu (actions)]; row 0 is the zero row of untouched tiles.
         self._weights = np.zeros((self.memory.capacity, 1 + 2 * actions))
         self._trace = np.zeros(self.memory.capacity)
-        self._active: SlotArray = np.empty(0, dtype=np.intp)
+        self._traced: SlotArray = np.zeros(self.memory.capacity, dtype=np.intp)
+        self._n_traced = 0
+        """``_traced[:_n_traced]``: the slots with a live trace, in the order they were traced."""
         self._cache: OrderedDict[bytes, _Tiles] = OrderedDict()
         self._last_read: tuple[bytes, FloatArray] | None = None
         """(input, its outputs) of the last ``policy``, until the weights change: act() at s' reads what
         the next update() reads at s'."""
         self._q = slice(1, 1 + actions)
         self._mu = slice(1 + actions, 1 + 2 * actions)
+        self._rates = np.array(
+            [config.alpha, config.beta_a, config.beta_v, config.gamma, config.gamma * config.trace_decay,
+             config.trace_cutoff]
+        )  # fmt: skip
 
     # --- reading -------------------------------------------------------------------------------
 
@@ -94,11 +101,18 @@ class DpgCore:
         name = x.tobytes()
         hit = self._cache.get(name)
         if hit is None:
-            try:
-                coords = self.coding.coordinates(x)
-            except ValueError as exc:  # non-finite or wrongly shaped observation
-                raise ActionError(f"learner: {exc}") from exc
-            hit = _Tiles(self.coding.keys(coords), coords)
+            coding = self.coding
+            x = np.asarray(x, dtype=np.float64)
+            ok = x.shape == (coding.dims,)
+            if ok:
+                coords, keys, ok = tile_names(x, coding.inverse, coding.offsets, coding.multipliers, coding.key_mask)
+            if not ok:  # non-finite, out of range or wrongly shaped: the reference names the error
+                try:
+                    coding.coordinates(x)
+                except ValueError as exc:
+                    raise ActionError(f"learner: {exc}") from exc
+                raise ActionError(f"learner: expected an input of shape ({coding.dims},), got {x.shape}")
+            hit = _Tiles(keys, coords)
             self._cache[name] = hit
             if len(self._cache) > _FEATURE_CACHE:
                 self._cache.popitem(last=False)
@@ -123,8 +137,7 @@ class DpgCore:
 
     def _read(self, slots: SlotArray) -> FloatArray:
         """Mean of the active weights of every output, shape (1 + 2 actions,)."""
-        total: FloatArray = np.add.reduce(self._weights.take(slots, axis=0), axis=0)
-        return total / len(slots)
+        return mean_of_rows(self._weights, slots)
 
     def _clip(self, mu: FloatArray) -> FloatArray:
         return np.minimum(np.maximum(mu, -self.action_limit), self.action_limit)
@@ -154,63 +167,37 @@ class DpgCore:
 
     @property
     def active_traces(self) -> int:
-        return int(self._active.size)
+        return self._n_traced
+
+    @property
+    def _active(self) -> SlotArray:
+        return self._traced[: self._n_traced]
 
     # --- learning ------------------------------------------------------------------------------
 
     def clear_traces(self) -> None:
         self._trace[self._active] = 0.0
-        self._active = np.empty(0, dtype=np.intp)
+        self._n_traced = 0
 
     def update(
         self, x: FloatArray, a: FloatArray, r: float, x_next: FloatArray, a_next: FloatArray, terminal: bool
     ) -> float:
         """One COPDAC-Q step on transition (x, a, r, x_next, a_next); returns the TD error."""
-        cfg = self.config
         slots = self._insert(x)
         self._fit_capacity()
-        # Read everything with the weights as they are before this update.
-        here = self._read(slots)
-        q = here[self._q]
-        deviation = a - self._clip(here[self._mu])
-        delta = r - (here[0] + float(q @ deviation))
-        if not terminal:
-            there = self._read_at(x_next)
-            deviation_next = a_next - self._clip(there[self._mu])
-            delta += cfg.gamma * (there[0] + float(there[self._q] @ deviation_next))
+        # Everything is read with the weights as they are before this update.
+        there = self._read_at(x_next) if not terminal else self._weights[0]
         self._last_read = None  # the weights change below
+        delta, self._n_traced = copdac_step(
+            self._weights, self._trace, self._traced, self._n_traced, slots, there, a, r, a_next, terminal,
+            self._rates, self.action_limit,
+        )  # fmt: skip
         if not math.isfinite(delta):
             raise RunError(
                 f"learner: TD error is not finite (reward {r}, action {a.tolist()},"
                 f" next action {a_next.tolist()}); the plant or the task produced a non-finite value"
             )
-        # Advantage and actor: every active weight by the full step; actor weights stay within the
-        # action limit (as the original's actor representation clips its parameters).
-        block = self._weights[slots, 1:]
-        block[:, : self.actions] += (cfg.alpha * delta) * deviation
-        actor = block[:, self.actions :]
-        actor += cfg.beta_a * q
-        np.minimum(np.maximum(actor, -self.action_limit, out=actor), self.action_limit, out=actor)
-        self._weights[slots, 1:] = block
-        # Critic: replacing traces, then every traced weight by beta_v delta e.
-        self._mark(slots)
-        active = self._active
-        self._weights[active, 0] += (cfg.beta_v * delta) * self._trace[active]
         return float(delta)
-
-    def _mark(self, slots: SlotArray) -> None:
-        """Decay all traces by gamma lambda, drop the faded ones, set those of ``slots`` to 1."""
-        trace, active = self._trace, self._active
-        if active.size:
-            decayed = trace[active] * (self.config.gamma * self.config.trace_decay)
-            trace[active] = decayed
-            faded = decayed < self.config.trace_cutoff
-            if faded.any():
-                trace[active[faded]] = 0.0
-                active = active[~faded]
-        fresh = slots[trace[slots] == 0.0]
-        trace[slots] = 1.0
-        self._active = np.concatenate((active, fresh)) if fresh.size else active
 
     def _fit_capacity(self) -> None:
         capacity = self.memory.capacity
@@ -219,7 +206,9 @@ class DpgCore:
             weights[: self._weights.shape[0]] = self._weights
             trace = np.zeros(capacity)
             trace[: self._trace.shape[0]] = self._trace
-            self._weights, self._trace = weights, trace
+            traced = np.zeros(capacity, dtype=np.intp)
+            traced[: self._n_traced] = self._active
+            self._weights, self._trace, self._traced = weights, trace, traced
 
     # --- state ---------------------------------------------------------------------------------
 
@@ -276,7 +265,9 @@ class DpgCore:
         self._weights = np.zeros((memory.capacity, n_outputs))
         self._weights[1 : n + 1] = weights
         self._trace = np.zeros(memory.capacity)
-        self._active = slots.astype(np.intp)
+        self._traced = np.zeros(memory.capacity, dtype=np.intp)
+        self._n_traced = slots.size
+        self._traced[: slots.size] = slots.astype(np.intp)
         self._trace[self._active] = values
         self._cache.clear()
         self._last_read = None

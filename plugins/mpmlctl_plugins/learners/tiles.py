@@ -24,11 +24,11 @@ KeyArray = npt.NDArray[np.uint64]
 SlotArray = npt.NDArray[np.intp]
 
 _MASK64 = (1 << 64) - 1
-_COORD_LIMIT = 2**30
+COORD_LIMIT = 2**30
 """Largest |tile coordinate|: coordinates are stored as int32."""
 _ZEROS = itertools.repeat(0)
 _EMPTY_COORD = np.iinfo(np.int32).min
-"""Coordinate value of unused memory rows; never produced by a valid input (see _COORD_LIMIT)."""
+"""Coordinate value of unused memory rows; never produced by a valid input (see COORD_LIMIT)."""
 
 
 def _splitmix64(seed: int, count: int) -> list[int]:
@@ -80,7 +80,7 @@ class TileCoding:
         self._full_keys = key_mask == (1 << 64) - 1
         self.tilings = tilings
         self.dims = dims
-        self._inverse = 1.0 / widths
+        self.inverse = 1.0 / widths
         self._tiling_index = np.arange(tilings, dtype=np.float64)
 
     @classmethod
@@ -94,10 +94,10 @@ class TileCoding:
     def coordinates(self, x: FloatArray) -> IntArray:
         """Tile coordinates of input ``x`` (shape (dims,)), shape (tilings, dims + 1), tiling index last."""
         scaled = np.empty((self.tilings, self.dims + 1))
-        np.add(x * self._inverse, self.offsets, out=scaled[:, : self.dims])
+        np.add(x * self.inverse, self.offsets, out=scaled[:, : self.dims])
         scaled[:, self.dims] = self._tiling_index
         np.floor(scaled, out=scaled)
-        if not np.abs(scaled).max() < _COORD_LIMIT:  # also rejects NaN
+        if not np.abs(scaled).max() < COORD_LIMIT:  # also rejects NaN
             raise ValueError(f"input to the tile coding is not finite or out of range: {x.tolist()}")
         return scaled.astype(np.int64)
 

@@ -4,6 +4,10 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from hypothesis.extra.numpy import arrays
+from mpmlctl_plugins.learners.kernels import tile_names
 from mpmlctl_plugins.learners.tiles import TileCoding, TileMemory, asymmetric_offsets
 
 WIDTHS = [0.28] * 4 + [10.0] * 4 + [10.0, 0.01]
@@ -106,5 +110,29 @@ def test_non_finite_or_huge_input_is_rejected(bad: float) -> None:
     coding = TileCoding.standard(WIDTHS)
     x = leo_input()
     x[4] = bad
+    with pytest.raises(ValueError, match="not finite or out of range"):
+        coding.coordinates(x)
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    x=arrays(np.float64, 10, elements=st.floats(-1e6, 1e6, allow_nan=False)),
+    key_bits=st.sampled_from([6, 20, 64]),
+)
+def test_the_compiled_tile_names_equal_the_reference(x: np.ndarray, key_bits: int) -> None:
+    coding = TileCoding.standard(WIDTHS, key_bits=key_bits)
+    coords, keys, ok = tile_names(x, coding.inverse, coding.offsets, coding.multipliers, coding.key_mask)
+    assert ok
+    reference = coding.coordinates(x)
+    assert coords.dtype == reference.dtype and np.array_equal(coords, reference)
+    assert keys.dtype == np.uint64 and np.array_equal(keys, coding.keys(reference))
+
+
+@pytest.mark.parametrize("bad", [np.nan, np.inf, -np.inf, 1e12])
+def test_the_compiled_tile_names_refuse_what_the_reference_refuses(bad: float) -> None:
+    coding = TileCoding.standard(WIDTHS)
+    x = leo_input()
+    x[3] = bad
+    assert not tile_names(x, coding.inverse, coding.offsets, coding.multipliers, coding.key_mask)[2]
     with pytest.raises(ValueError, match="not finite or out of range"):
         coding.coordinates(x)
