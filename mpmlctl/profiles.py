@@ -37,7 +37,10 @@ class TrainingConfig(BaseModel):
         30, gt=0, description="Learning episodes between test pairs (one greedy episode from each start pose)."
     )
     checkpoint_every_episodes: int = Field(
-        30, gt=0, description="Learning episodes between checkpoints (a checkpoint is also written at the end)."
+        30,
+        gt=0,
+        description="Learning episodes between checkpoints (a checkpoint is also written at the end); a"
+        " checkpoint slower than 0.1 s is written less often, at most 5 % of the training time.",
     )
 
 

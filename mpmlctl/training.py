@@ -67,6 +67,13 @@ BOUNDARY_SHARE = 0.05
 """Of the training time, at most this share goes into copying the state at episode ends, for an
 interrupt to save. A small state is copied at every episode end; DPG's tables grow to 10^5-10^6
 tiles (16-160 MB a copy) while its episodes last some 25 steps, so its copies are spaced out."""
+SAVE_SHARE = 0.05
+"""Of the training time, at most this share goes into writing checkpoints, once one takes longer than
+``SLOW_SAVE_S``: DPG's 10^5-10^6 tiles make a checkpoint of 16-160 MB (0.3 s for 45 MB, measured)
+every 30 episodes of some 25 steps, which would otherwise take most of the run."""
+SLOW_SAVE_S = 0.1
+"""Checkpoints that take less than this (s, the state copy included) are written at every
+``checkpoint_every_episodes``-th episode end, as the profile says."""
 MAX_STEPS = 10**10
 """10^4 times a run of the paper (months of computing at any speed this tool reaches): more is a typo."""
 
@@ -219,26 +226,32 @@ class Trainer:
 
     def training(self, on_episode: Callable[[Progress], None] | None = None) -> Steps[Checkpoint]:
         """Learn until ``total_steps``, keeping ``boundary``, the checkpoint of a recent episode boundary:
-        the last one, unless copying the state costs more than ``BOUNDARY_SHARE`` of the time between."""
+        the last one, unless copying the state costs more than ``BOUNDARY_SHARE`` of the time between.
+        It is written every ``checkpoint_every_episodes`` episodes, or less often when that would cost
+        more than ``SAVE_SHARE`` of the time (``SLOW_SAVE_S``)."""
         training = self.profile.training
         started = time.monotonic()
         self.boundary = self.checkpoint()
-        copied = time.monotonic()
+        copied = saved = time.monotonic()
         cost = copied - started
+        save_cost = 0.0
         last_test: list[dict[str, Any]] = self.metrics[-2:]
         while self.steps < self.total_steps:
             yield from self.learning_episode()
             finished = self.steps >= self.total_steps
             if self.episodes % training.test_every_episodes == 0 or finished:
                 last_test = yield from self.test_pair()
-            save = self.episodes % training.checkpoint_every_episodes == 0 and not finished
+            due = self.episodes % training.checkpoint_every_episodes == 0 and not finished
             now = time.monotonic()
+            save = due and (save_cost < SLOW_SAVE_S or now - saved >= save_cost / SAVE_SHARE)
             if save or finished or now - copied >= cost / BOUNDARY_SHARE:
                 self.boundary = self.checkpoint()
                 copied = time.monotonic()
                 cost = copied - now
             if save:
                 self.save(self.boundary)
+                saved = time.monotonic()
+                save_cost = saved - now
             if on_episode is not None:
                 on_episode(self.progress(last_test))
         self.save(self.boundary)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import json
 import os
 import signal
@@ -21,7 +22,7 @@ from mpmlctl.cli import app
 from mpmlctl.interrupts import Interrupted
 from mpmlctl.profiles import load_profile
 from mpmlctl.runs import RunFolder, load_checkpoint
-from mpmlctl.training import Trainer, build_loop, train_together
+from mpmlctl.training import SAVE_SHARE, SLOW_SAVE_S, Trainer, build_loop, train_together
 
 STEPS = 600
 
@@ -321,5 +322,44 @@ def test_a_state_slow_to_copy_is_copied_at_fewer_episode_ends_and_the_run_is_the
     slow, slow_copies = trained("slow", 0.05)  # 1 s between copies; the whole run takes less
     assert quick_copies == list(range(quick.episodes + 1))  # a free copy: at every episode end
     assert slow_copies == [0, slow.episodes]
+    assert slow.metrics == quick.metrics and slow.episode_rows == quick.episode_rows
+    assert all(np.array_equal(slow.arrays[k], quick.arrays[k]) for k in quick.arrays)
+
+
+def test_a_slow_checkpoint_is_written_at_fewer_episode_ends_and_the_run_is_the_same(
+    fast_profile: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Checkpoints are due at every episode end; one that takes longer than SLOW_SAVE_S is spaced out so
+    that writing costs at most SAVE_SHARE of the time. Simulated clock: 1 s per learning episode."""
+    profile = load_profile(str(fast_profile), ["training.checkpoint_every_episodes=1"])
+    clock = [0.0]
+    monkeypatch.setattr("mpmlctl.training.time", types.SimpleNamespace(monotonic=lambda: clock[0]))
+
+    def trained(name: str, save_s: float) -> tuple[Any, list[tuple[int, float]]]:
+        run = RunFolder.create(tmp_path / name, profile.to_toml(), {"profile": profile.name, "seed": 3})
+        trainer = Trainer(profile, build_loop(profile), run, seed=3, total_steps=STEPS)
+        saved: list[tuple[int, float]] = []  # (episodes, clock) of every checkpoint written
+        save, episode = trainer.save, trainer.learning_episode
+
+        def slow_save(ckpt: Any, name: str | None = None) -> Path:
+            saved.append((ckpt.episodes, clock[0]))
+            clock[0] += save_s
+            return save(ckpt, name)
+
+        def timed_episode() -> Any:
+            result = yield from episode()
+            clock[0] += 1.0
+            return result
+
+        trainer.save = slow_save  # type: ignore[method-assign]
+        trainer.learning_episode = timed_episode  # type: ignore[method-assign]
+        return trainer.train(), saved[:-2]  # the last two are the end's: the newest and ``final``
+
+    quick, quick_saves = trained("quick", SLOW_SAVE_S / 2)
+    slow, slow_saves = trained("slow", 0.2)
+    assert [e for e, _ in quick_saves] == list(range(1, quick.episodes))  # at every due episode end
+    assert slow_saves[0][0] == 1 and len(slow_saves) <= len(quick_saves) / 3
+    gaps = [b - a for (_, a), (_, b) in itertools.pairwise(slow_saves)]
+    assert gaps and min(gaps) >= 0.2 / SAVE_SHARE  # at most 5 % of the time goes into writing
     assert slow.metrics == quick.metrics and slow.episode_rows == quick.episode_rows
     assert all(np.array_equal(slow.arrays[k], quick.arrays[k]) for k in quick.arrays)
