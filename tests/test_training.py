@@ -287,41 +287,44 @@ def test_a_signal_after_the_last_step_ends_finished_runs_as_done_without_a_resum
     assert load_checkpoint(run / "final").steps == 60
 
 
+def _on_simulated_clock(
+    profile: Any, folder: Path, monkeypatch: pytest.MonkeyPatch, episode_s: float, slowed: str, cost_s: float
+) -> tuple[Any, list[tuple[int, float]]]:
+    """Train seed 3 on a simulated clock, so that the timing does not depend on the machine's load:
+    each learning episode takes ``episode_s``, each call of ``trainer.<slowed>`` ``cost_s``. Returns
+    the result and (episodes, clock) at every call of ``slowed``."""
+    clock = [0.0]
+    monkeypatch.setattr("mpmlctl.training.time", types.SimpleNamespace(monotonic=lambda: clock[0]))
+    run = RunFolder.create(folder, profile.to_toml(), {"profile": profile.name, "seed": 3})
+    trainer = Trainer(profile, build_loop(profile), run, seed=3, total_steps=STEPS)
+    calls: list[tuple[int, float]] = []
+    real, episode = getattr(trainer, slowed), trainer.learning_episode
+
+    def slow(*args: Any) -> Any:
+        calls.append((trainer.episodes, clock[0]))
+        clock[0] += cost_s
+        return real(*args)
+
+    def timed_episode() -> Any:
+        result = yield from episode()
+        clock[0] += episode_s
+        return result
+
+    setattr(trainer, slowed, slow)
+    trainer.learning_episode = timed_episode  # type: ignore[method-assign]
+    return trainer.train(), calls
+
+
 def test_a_state_slow_to_copy_is_copied_at_fewer_episode_ends_and_the_run_is_the_same(
     fast_profile: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    """An interrupt saves the last copy of the state at an episode end; copies cost at most 5 % of the time.
-
-    The trainer's clock is simulated (each learning episode takes 10 ms, a copy ``copy_s``), so the
-    spacing does not depend on the load of the machine running the test."""
+    """An interrupt saves the last copy of the state at an episode end; copies cost at most 5 % of the
+    time (10 ms per learning episode)."""
     profile = load_profile(str(fast_profile), ["training.checkpoint_every_episodes=1000"])
-    clock = [0.0]
-    monkeypatch.setattr("mpmlctl.training.time", types.SimpleNamespace(monotonic=lambda: clock[0]))
-
-    def trained(name: str, copy_s: float) -> tuple[Any, list[int]]:
-        run = RunFolder.create(tmp_path / name, profile.to_toml(), {"profile": profile.name, "seed": 3})
-        trainer = Trainer(profile, build_loop(profile), run, seed=3, total_steps=STEPS)
-        copied_at: list[int] = []
-        copy, episode = trainer.checkpoint, trainer.learning_episode
-
-        def slow_copy() -> Any:
-            clock[0] += copy_s
-            copied_at.append(trainer.episodes)
-            return copy()
-
-        def timed_episode() -> Any:
-            result = yield from episode()
-            clock[0] += 0.01
-            return result
-
-        trainer.checkpoint = slow_copy  # type: ignore[method-assign]
-        trainer.learning_episode = timed_episode  # type: ignore[method-assign]
-        return trainer.train(), copied_at
-
-    quick, quick_copies = trained("quick", 0.0)
-    slow, slow_copies = trained("slow", 0.05)  # 1 s between copies; the whole run takes less
-    assert quick_copies == list(range(quick.episodes + 1))  # a free copy: at every episode end
-    assert slow_copies == [0, slow.episodes]
+    quick, quick_copies = _on_simulated_clock(profile, tmp_path / "quick", monkeypatch, 0.01, "checkpoint", 0.0)
+    slow, slow_copies = _on_simulated_clock(profile, tmp_path / "slow", monkeypatch, 0.01, "checkpoint", 0.05)
+    assert [e for e, _ in quick_copies] == list(range(quick.episodes + 1))  # a free copy: at every episode end
+    assert [e for e, _ in slow_copies] == [0, slow.episodes]  # 1 s between copies; the whole run takes less
     assert slow.metrics == quick.metrics and slow.episode_rows == quick.episode_rows
     assert all(np.array_equal(slow.arrays[k], quick.arrays[k]) for k in quick.arrays)
 
@@ -330,33 +333,11 @@ def test_a_slow_checkpoint_is_written_at_fewer_episode_ends_and_the_run_is_the_s
     fast_profile: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     """Checkpoints are due at every episode end; one that takes longer than SLOW_SAVE_S is spaced out so
-    that writing costs at most SAVE_SHARE of the time. Simulated clock: 1 s per learning episode."""
+    that writing costs at most SAVE_SHARE of the time (1 s per learning episode)."""
     profile = load_profile(str(fast_profile), ["training.checkpoint_every_episodes=1"])
-    clock = [0.0]
-    monkeypatch.setattr("mpmlctl.training.time", types.SimpleNamespace(monotonic=lambda: clock[0]))
-
-    def trained(name: str, save_s: float) -> tuple[Any, list[tuple[int, float]]]:
-        run = RunFolder.create(tmp_path / name, profile.to_toml(), {"profile": profile.name, "seed": 3})
-        trainer = Trainer(profile, build_loop(profile), run, seed=3, total_steps=STEPS)
-        saved: list[tuple[int, float]] = []  # (episodes, clock) of every checkpoint written
-        save, episode = trainer.save, trainer.learning_episode
-
-        def slow_save(ckpt: Any, name: str | None = None) -> Path:
-            saved.append((ckpt.episodes, clock[0]))
-            clock[0] += save_s
-            return save(ckpt, name)
-
-        def timed_episode() -> Any:
-            result = yield from episode()
-            clock[0] += 1.0
-            return result
-
-        trainer.save = slow_save  # type: ignore[method-assign]
-        trainer.learning_episode = timed_episode  # type: ignore[method-assign]
-        return trainer.train(), saved[:-2]  # the last two are the end's: the newest and ``final``
-
-    quick, quick_saves = trained("quick", SLOW_SAVE_S / 2)
-    slow, slow_saves = trained("slow", 0.2)
+    quick, quick_saves = _on_simulated_clock(profile, tmp_path / "quick", monkeypatch, 1.0, "save", SLOW_SAVE_S / 2)
+    slow, slow_saves = _on_simulated_clock(profile, tmp_path / "slow", monkeypatch, 1.0, "save", 0.2)
+    quick_saves, slow_saves = quick_saves[:-2], slow_saves[:-2]  # the last two are the end's: newest and final
     assert [e for e, _ in quick_saves] == list(range(1, quick.episodes))  # at every due episode end
     assert slow_saves[0][0] == 1 and len(slow_saves) <= len(quick_saves) / 3
     gaps = [b - a for (_, a), (_, b) in itertools.pairwise(slow_saves)]
