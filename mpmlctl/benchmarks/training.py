@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import os
 import resource
 import subprocess
 import sys
@@ -85,20 +84,34 @@ def _batch_rate(ctx: BenchContext, name: str, runs: int = BATCH) -> Figure:
     return Figure.rate(f"train.batch.{name}.steps_per_s_per_core", samples, per_call=1.0, unit="steps/s/core")
 
 
-def _peak_rss_mb(*args: str) -> float:
-    """Peak resident memory of one ``mpmlctl`` process, MB.
+_PEAK_RSS = """
+import os, sys
+quiet = [(os.POSIX_SPAWN_OPEN, fd, os.devnull, os.O_WRONLY, 0) for fd in (1, 2)]
+pid = os.posix_spawn(sys.executable, [sys.executable, *sys.argv[1:]], os.environ, file_actions=quiet)
+_, status, usage = os.wait4(pid, 0)
+print(os.waitstatus_to_exitcode(status), usage.ru_maxrss)
+"""
 
-    Started with posix_spawn, not fork: a forked child's high-water mark starts at this (large) process's
-    resident size and keeps it across exec.
+
+def peak_rss_mb(argv: list[str]) -> float:
+    """Peak resident memory of ``python ARGV``, MB; raises if it fails.
+
+    Measured from a small intermediate process: a child's high-water mark starts at the resident size
+    of the process that started it (Linux records the old memory's peak at exec, and posix_spawn's
+    vfork shares the parent's memory until then), which for this benchmark process is several
+    hundred MB.
     """
+    out = subprocess.run([sys.executable, "-c", _PEAK_RSS, *argv], capture_output=True, text=True, check=True)
+    code, peak_kb = (int(v) for v in out.stdout.split())
+    if code != 0:
+        raise RuntimeError(f"bench: 'python {' '.join(argv)}' exited with {code}")
+    return peak_kb / 1024.0
+
+
+def _peak_rss_mb(*args: str) -> float:
+    """Peak resident memory of one ``mpmlctl`` process, MB."""
     with tempfile.TemporaryDirectory() as tmp:
-        argv = [sys.executable, "-m", "mpmlctl", *args, "--out", tmp]
-        quiet = [(os.POSIX_SPAWN_OPEN, fd, os.devnull, os.O_WRONLY, 0) for fd in (1, 2)]
-        pid = os.posix_spawn(sys.executable, argv, os.environ, file_actions=quiet)
-        _, status, usage = os.wait4(pid, 0)
-        if os.waitstatus_to_exitcode(status) != 0:
-            raise RuntimeError(f"bench: 'mpmlctl {' '.join(args)}' exited with {os.waitstatus_to_exitcode(status)}")
-    return usage.ru_maxrss / 1024.0
+        return peak_rss_mb(["-m", "mpmlctl", *args, "--out", tmp])
 
 
 @benchmark("train")
