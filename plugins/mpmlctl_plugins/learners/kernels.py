@@ -110,12 +110,15 @@ def copdac_step(
     if not np.isfinite(delta):
         return delta, n_active
     # Advantage and actor: every active weight by the full step; actor weights within the action limit.
-    step_q = alpha * delta
+    step_q = np.empty(actions)
+    step_mu = np.empty(actions)
+    for i in range(actions):
+        step_q[i] = (alpha * delta) * (action[i] - _clip(here[1 + actions + i], limit))
+        step_mu[i] = beta_a * here[1 + i]
     for s in slots:
         for i in range(actions):
-            deviation = action[i] - _clip(here[1 + actions + i], limit)
-            weights[s, 1 + i] += step_q * deviation
-            weights[s, 1 + actions + i] = _clip(weights[s, 1 + actions + i] + beta_a * here[1 + i], limit)
+            weights[s, 1 + i] += step_q[i]
+            weights[s, 1 + actions + i] = _clip(weights[s, 1 + actions + i] + step_mu[i], limit)
     # Replacing traces: decay the traced ones, drop the faded, then trace the active tiles anew.
     kept = 0
     for k in range(n_active):
