@@ -339,51 +339,97 @@ def default_batch(cells: int, jobs: int) -> int:
     return max(1, min(MAX_BATCH, -(-cells // max(jobs, 1))))
 
 
+SPLIT_MIN_STEPS = 10_000
+"""A lock-step process is stopped and its cells spread over idle processes only if they have this many
+learning steps left each: a process takes a few seconds to start."""
+
+
+@dataclass
+class _Job:
+    cells: list[Cell]
+    proc: subprocess.Popen[bytes]
+    log: Path
+    splitting: bool = False
+    """Stopped by the pool to spread its cells over idle processes: its exit is not an attempt."""
+
+
 def run_local(
     sweep: Sweep, jobs: int, retries: int, monitor: Monitor | None = None, batch: int | None = None
 ) -> Counts:
     """Run the pending cells as ``mpmlctl train`` processes of ``batch`` cells each (trained in lock step),
-    ``jobs`` processes at a time; retry the cells of a killed process."""
+    ``jobs`` processes at a time; retry the cells of a killed process.
+
+    Without ``batch``, each process takes its share of the pending cells over the free processes. When no
+    cell is left to start and a process is free, the lock-step process with the most work left is
+    stopped (it saves its runs) and its cells continue spread over the free processes; resume is exact,
+    so no result changes.
+    """
     pending = [c for c in sweep.cells if not sweep.done(c)]
-    size = batch or default_batch(len(pending), jobs)
-    running: list[tuple[list[Cell], subprocess.Popen[bytes], Path]] = []
+    running: list[_Job] = []
     failed: set[str] = set()
     attempts = {c.name: 0 for c in pending}
     display = Display(sweep, monitor)
+    freed = False
     try:
         while pending or running:
             while pending and len(running) < jobs:
+                size = batch or default_batch(len(pending), jobs - len(running))
                 cells, pending = pending[:size], pending[size:]
-                for cell in cells:
-                    sweep.run_dir(cell).parent.mkdir(parents=True, exist_ok=True)
-                log = sweep.run_dir(cells[0]).parent / f".s{cells[0].seed}.log"
-                with log.open("ab") as handle:
-                    proc = subprocess.Popen(sweep.batch_command(cells), stdout=subprocess.DEVNULL, stderr=handle)
-                running.append((cells, proc, log))
-                for cell in cells:
-                    sweep.record(cell, "running")
+                running.append(_launch(sweep, cells))
+            if freed and batch is None and len(running) < jobs:
+                _split_one(sweep, running)
+            freed = False
             for job in list(running):
-                cells, proc, log = job
-                code = proc.poll()
+                code = job.proc.poll()
                 if code is None:
                     continue
                 running.remove(job)
-                for cell in cells:
+                freed = True
+                for cell in job.cells:
+                    if job.splitting and not sweep.done(cell):
+                        pending.append(cell)
+                        continue
                     attempts[cell.name] += 1
-                    error = f"exit code {code}: {last_error(log)}"
+                    error = f"exit code {code}: {last_error(job.log)}"
                     state = sweep.settle(cell, code, error, attempts[cell.name], retries)
                     if state == "retrying":
                         pending.append(cell)
                     elif state == "failed":
                         failed.add(cell.name)
-            display(sum(len(cells) for cells, _, _ in running), failed)
+            display(sum(len(job.cells) for job in running), failed)
             time.sleep(0.05)
     finally:
-        for _, proc, _ in running:
-            proc.terminate()
-        for _, proc, _ in running:
-            proc.wait()
+        for job in running:
+            job.proc.terminate()
+        for job in running:
+            job.proc.wait()
     return counts(sweep, 0, failed)
+
+
+def _launch(sweep: Sweep, cells: list[Cell]) -> _Job:
+    for cell in cells:
+        sweep.run_dir(cell).parent.mkdir(parents=True, exist_ok=True)
+    log = sweep.run_dir(cells[0]).parent / f".s{cells[0].seed}.log"
+    with log.open("ab") as handle:
+        proc = subprocess.Popen(sweep.batch_command(cells), stdout=subprocess.DEVNULL, stderr=handle)
+    for cell in cells:
+        sweep.record(cell, "running")
+    return _Job(cells, proc, log)
+
+
+def _split_one(sweep: Sweep, running: list[_Job]) -> None:
+    """Stop the lock-step process with the most steps left, if it has two cells or more with at least
+    ``SPLIT_MIN_STEPS`` left each (one at a time: the stopped process's cells fill the free processes)."""
+    if any(job.splitting for job in running):
+        return
+    best, most = None, 0
+    for job in running:
+        left = [sweep.steps - read_progress(sweep.progress_path(c)) for c in job.cells if not sweep.done(c)]
+        if len(left) >= 2 and min(left) >= SPLIT_MIN_STEPS and sum(left) > most:
+            best, most = job, sum(left)
+    if best is not None:
+        best.splitting = True
+        best.proc.terminate()
 
 
 def counts(sweep: Sweep, running: int, failed: set[str]) -> Counts:

@@ -18,11 +18,12 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
+from mpmlctl import sweep as sweep_module
 from mpmlctl.cli import app
 from mpmlctl.profiles import load_profile
 from mpmlctl.registry import load_plugin
 from mpmlctl.runs import load_checkpoint
-from mpmlctl.sweep import SIGMA_KEY, Counts, Display, Sweep
+from mpmlctl.sweep import SIGMA_KEY, Cell, Counts, Display, Sweep
 from mpmlctl.sweep_ray import Update, changes, mirror, units
 
 BASE = """description = "fast sweep base for tests"
@@ -160,6 +161,35 @@ def test_cells_packed_into_lock_step_batches_equal_cells_run_one_per_process(
         assert (batch == "1") != any((out / "batches").glob("*.json"))
     refused = CliRunner().invoke(app, ["sweep", "-p", str(base), *GRID, "--batch", "2", "--executor", "ray"])
     assert refused.exit_code == 2 and "--batch" in refused.stderr
+
+
+def test_a_lock_step_process_is_split_over_idle_processes_and_its_cells_end_the_same(
+    tmp_path: Path, base: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # 4 CAL cells (NMPC underneath) and 4 DPG cells (none) on 2 processes: the DPG process ends first,
+    # and the CAL process is then stopped and its cells continue over both.
+    launched: list[list[str]] = []
+    launch = sweep_module._launch
+
+    def recording(sweep: Sweep, cells: list[Cell]) -> object:
+        launched.append([c.name for c in cells])
+        return launch(sweep, cells)
+
+    monkeypatch.setattr(sweep_module, "_launch", recording)
+    monkeypatch.setattr(sweep_module, "SPLIT_MIN_STEPS", 1)
+    grid = ["--learners", "cal,dpg", "--sigma", "0.005", "--seeds", "4", "--steps", "1000", "--jobs", "2"]
+    result = CliRunner().invoke(app, ["sweep", "-p", str(base), *grid, "--out", str(tmp_path / "split")])
+    assert result.exit_code == 0, result.output
+    cal = [f"base-cal-sigma0.005/s{seed}" for seed in range(4)]
+    assert launched[0] == cal and len(launched) > 2
+    assert all(len(cells) < 4 and set(cells) <= set(cal) for cells in launched[2:])
+    status = json.loads((tmp_path / "split" / "status.json").read_text())
+    assert all(s["state"] == "done" and s["attempts"] == 0 for s in status.values())  # a split is no attempt
+
+    monkeypatch.setattr(sweep_module, "_launch", launch)
+    whole = CliRunner().invoke(app, ["sweep", "-p", str(base), *grid, "--batch", "4", "--out", str(tmp_path / "whole")])
+    assert whole.exit_code == 0, whole.output
+    assert same(cell_results(tmp_path / "split"), cell_results(tmp_path / "whole"))
 
 
 def test_rerun_skips_completed_cells(local_sweep: Path, runner: CliRunner) -> None:

@@ -99,7 +99,10 @@ def sweep_command(
         "--batch",
         min=1,
         max=256,
-        help="Local: cells per process, trained in lock step (default: the cells spread over --jobs, at most 10).",
+        help=(
+            "Local: cells per process, trained in lock step (default: the cells spread over --jobs, at most 10;"
+            " at the end, a process is split over the free ones)."
+        ),
     ),
     out: Path | None = typer.Option(None, "--out", help="Sweep folder (default: sweeps/<profile>)."),
     summary: list[Path] | None = typer.Option(
