@@ -22,7 +22,7 @@ from mpmlctl import sweep as sweep_module
 from mpmlctl.cli import app
 from mpmlctl.profiles import load_profile
 from mpmlctl.registry import load_plugin
-from mpmlctl.runs import load_checkpoint
+from mpmlctl.runs import load_checkpoint, read_progress
 from mpmlctl.sweep import SIGMA_KEY, Cell, Counts, Display, Sweep
 from mpmlctl.sweep_ray import Update, changes, mirror, units
 
@@ -190,6 +190,49 @@ def test_a_lock_step_process_is_split_over_idle_processes_and_its_cells_end_the_
     whole = CliRunner().invoke(app, ["sweep", "-p", str(base), *grid, "--batch", "4", "--out", str(tmp_path / "whole")])
     assert whole.exit_code == 0, whole.output
     assert same(cell_results(tmp_path / "split"), cell_results(tmp_path / "whole"))
+
+
+class _FakeSweep:
+    """What ``_split_one`` reads of a sweep: the steps per cell and each cell's progress file."""
+
+    def __init__(self, folder: Path, steps: int) -> None:
+        self.folder, self.steps = folder, steps
+
+    def progress_path(self, cell: Cell) -> Path:
+        return self.folder / f"{cell.name.replace('/', '-')}.progress"
+
+    def done(self, cell: Cell) -> bool:
+        return read_progress(self.progress_path(cell)) >= self.steps
+
+
+class _FakeProcess:
+    terminated = False
+
+    def terminate(self) -> None:
+        self.terminated = True
+
+
+def test_the_process_split_is_the_one_with_the_most_steps_left_and_only_if_worth_a_restart(tmp_path: Path) -> None:
+    sweep = _FakeSweep(tmp_path, 100_000)
+    jobs = []
+    for name, done_steps in {"three": [80_000] * 3, "two": [50_000] * 2, "one": [0], "short": [91_000] * 20}.items():
+        cells = [Cell(name, seed, ()) for seed in range(len(done_steps))]
+        for cell, steps in zip(cells, done_steps, strict=True):
+            sweep.progress_path(cell).write_text(json.dumps({"steps": steps}))
+        jobs.append(sweep_module._Job(cells, _FakeProcess(), tmp_path / f"{name}.log"))  # type: ignore[arg-type]
+    three, two, one, short = jobs
+
+    sweep_module._split_one(sweep, jobs)  # type: ignore[arg-type]
+    # two's 2 x 50,000 left beat three's 3 x 20,000; one has a single cell; short has more in all, but
+    # 9,000 < 10,000 each
+    assert [job.splitting for job in jobs] == [False, True, False, False]
+    assert two.proc.terminated and not any(job.proc.terminated for job in (three, one, short))  # type: ignore[attr-defined]
+
+    sweep_module._split_one(sweep, jobs)  # type: ignore[arg-type]
+    assert not three.proc.terminated  # type: ignore[attr-defined]  # one split at a time
+    jobs.remove(two)
+    sweep_module._split_one(sweep, jobs)  # type: ignore[arg-type]
+    assert three.proc.terminated and not short.proc.terminated  # type: ignore[attr-defined]
 
 
 def test_rerun_skips_completed_cells(local_sweep: Path, runner: CliRunner) -> None:
