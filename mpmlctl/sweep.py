@@ -19,7 +19,7 @@ import json
 import subprocess
 import sys
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Collection, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -316,7 +316,8 @@ class Display:
         self.sweep, self.monitor, self.period_s = sweep, monitor, period_s
         self.shown = -float("inf")
 
-    def __call__(self, running: int, failed: set[str]) -> None:
+    def __call__(self, running: Collection[Cell], failed: set[str]) -> None:
+        """``running``: the cells of the running processes or tasks (a finished one among them is not counted)."""
         now = time.monotonic()
         if self.monitor is None or now - self.shown < self.period_s:
             return
@@ -396,14 +397,14 @@ def run_local(
                         pending.append(cell)
                     elif state == "failed":
                         failed.add(cell.name)
-            display(sum(len(job.cells) for job in running), failed)
+            display([cell for job in running for cell in job.cells], failed)
             time.sleep(0.05)
     finally:
         for job in running:
             job.proc.terminate()
         for job in running:
             job.proc.wait()
-    return counts(sweep, 0, failed)
+    return counts(sweep, (), failed)
 
 
 def _launch(sweep: Sweep, cells: list[Cell]) -> _Job:
@@ -432,10 +433,11 @@ def _split_one(sweep: Sweep, running: list[_Job]) -> None:
         best.proc.terminate()
 
 
-def counts(sweep: Sweep, running: int, failed: set[str]) -> Counts:
+def counts(sweep: Sweep, running: Collection[Cell], failed: set[str]) -> Counts:
     finished = [sweep.done(c) for c in sweep.cells]
+    busy = sum(1 for c in running if not sweep.done(c))
     steps = sum(
         sweep.steps if done else read_progress(sweep.progress_path(c))
         for c, done in zip(sweep.cells, finished, strict=True)
     )
-    return Counts(done=sum(finished), running=running, failed=len(failed), steps=steps)
+    return Counts(done=sum(finished), running=busy, failed=len(failed), steps=steps)

@@ -210,7 +210,7 @@ def run_ray(sweep: Sweep, address: str | None, jobs: int, retries: int, monitor:
                     submit(cell)
                 elif state == "failed":
                     failed.add(cell.name)
-            display(len(active), failed)
+            display(list(active.values()), failed)
     finally:
         ray.shutdown()
-    return counts(sweep, 0, failed)
+    return counts(sweep, (), failed)

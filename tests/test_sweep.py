@@ -512,8 +512,13 @@ def test_the_display_counts_at_most_once_a_period(tmp_path: Path, base: Path) ->
     shown: list[Counts] = []
     slow, fast = Display(sweep, shown.append, period_s=3600.0), Display(sweep, shown.append, period_s=0.0)
     for _ in range(50):
-        slow(0, set())
+        slow([], set())
     assert len(shown) == 1 and (shown[0].done, shown[0].steps) == (0, 0)
     for _ in range(3):
-        fast(1, {"x"})
+        fast(sweep.cells[:1], {"x"})
     assert len(shown) == 4 and (shown[-1].running, shown[-1].failed) == (1, 1)
+    final = sweep.run_dir(sweep.cells[1]) / "final"  # a cell finished while its lock-step process runs on
+    final.mkdir(parents=True)
+    (final / "meta.json").write_text(json.dumps({"steps": 20}))
+    fast(sweep.cells, set())
+    assert (shown[-1].done, shown[-1].running) == (1, 1)
