@@ -4,7 +4,7 @@ the learning episodes of each cell, mean and 95% confidence interval over seeds,
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -31,6 +31,8 @@ class GridPoint:
     falls: Stat
     violations: Stat
     steps: Stat
+    per_run: dict[str, list[float]] = field(default_factory=dict)
+    """The finished runs' own sums, by measure ("falls", "violations"), for tests between grid points."""
 
     @property
     def learner(self) -> str:
@@ -61,7 +63,10 @@ def summarize(folder: Path) -> list[GridPoint]:
                 failed += 1
         values = {"learner.plugin": str(manifest["base"].get("learner", {}).get("plugin", ""))}
         values.update(dict(v.split("=", 1) for v in cells[0]["overrides"]))
-        points.append(GridPoint(profile, values, len(falls), failed, stat(falls), stat(violations), stat(steps)))
+        per_run = {"falls": falls, "violations": violations}
+        points.append(
+            GridPoint(profile, values, len(falls), failed, stat(falls), stat(violations), stat(steps), per_run)
+        )
     return points
 
 
