@@ -434,10 +434,7 @@ def _split_one(sweep: Sweep, running: list[_Job]) -> None:
 
 
 def counts(sweep: Sweep, running: Collection[Cell], failed: set[str]) -> Counts:
-    finished = [sweep.done(c) for c in sweep.cells]
-    busy = sum(1 for c in running if not sweep.done(c))
-    steps = sum(
-        sweep.steps if done else read_progress(sweep.progress_path(c))
-        for c, done in zip(sweep.cells, finished, strict=True)
-    )
-    return Counts(done=sum(finished), running=busy, failed=len(failed), steps=steps)
+    finished = {c: sweep.done(c) for c in sweep.cells}
+    steps = sum(sweep.steps if done else read_progress(sweep.progress_path(c)) for c, done in finished.items())
+    busy = sum(1 for c in running if not finished[c])
+    return Counts(done=sum(finished.values()), running=busy, failed=len(failed), steps=steps)
