@@ -16,6 +16,8 @@ from __future__ import annotations
 import contextlib
 import itertools
 import json
+import os
+import signal
 import subprocess
 import sys
 import time
@@ -325,14 +327,28 @@ class Display:
         self.monitor(counts(self.sweep, running, failed))
 
 
-def last_error(path: Path) -> str:
-    """The last ``error:`` line of a training log (else its last line), at most 300 characters."""
+def last_error(path: Path, start: int = 0) -> str:
+    """The last ``error:`` line of a training log from byte ``start`` on (else its last line), at most 300
+    characters. A cell's processes append to one log: ``start`` keeps an earlier process's words out."""
     try:
-        lines = [line for line in path.read_text(encoding="utf-8", errors="replace").splitlines() if line.strip()]
+        with path.open("rb") as log:
+            log.seek(start)
+            text = log.read().decode("utf-8", errors="replace")
     except OSError:
         return ""
+    lines = [line for line in text.splitlines() if line.strip()]
     errors = [line for line in lines if line.startswith("error:")]
     return (errors or lines or [""])[-1][:300]
+
+
+def exit_error(code: int, output: str) -> str:
+    """How a training process ended, for ``status.json``: its exit code, the signal that killed it, and
+    its last words (``last_error``)."""
+    ended = f"exit code {code}"
+    if code < 0:
+        with contextlib.suppress(ValueError):
+            ended += f" ({signal.Signals(-code).name})"
+    return f"{ended}: {output or 'no output'}"
 
 
 def default_batch(cells: int, jobs: int) -> int:
@@ -350,6 +366,8 @@ class _Job:
     cells: list[Cell]
     proc: subprocess.Popen[bytes]
     log: Path
+    log_start: int = 0
+    """The log's size when the process started: what it wrote comes after."""
     splitting: bool = False
     """Stopped by the pool to spread its cells over idle processes: its exit is not an attempt."""
 
@@ -391,7 +409,7 @@ def run_local(
                         pending.append(cell)
                         continue
                     attempts[cell.name] += 1
-                    error = f"exit code {code}: {last_error(job.log)}"
+                    error = exit_error(code, last_error(job.log, job.log_start))
                     state = sweep.settle(cell, code, error, attempts[cell.name], retries)
                     if state == "retrying":
                         pending.append(cell)
@@ -412,10 +430,11 @@ def _launch(sweep: Sweep, cells: list[Cell]) -> _Job:
         sweep.run_dir(cell).parent.mkdir(parents=True, exist_ok=True)
     log = sweep.run_dir(cells[0]).parent / f".s{cells[0].seed}.log"
     with log.open("ab") as handle:
+        start = handle.seek(0, os.SEEK_END)
         proc = subprocess.Popen(sweep.batch_command(cells), stdout=subprocess.DEVNULL, stderr=handle)
     for cell in cells:
         sweep.record(cell, "running")
-    return _Job(cells, proc, log)
+    return _Job(cells, proc, log, start)
 
 
 def _split_one(sweep: Sweep, running: list[_Job]) -> None:

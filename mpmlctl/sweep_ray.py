@@ -25,7 +25,7 @@ from typing import Any, TypedDict
 from mpmlctl.atomic import fsync_dir, write_bytes
 from mpmlctl.errors import ConfigError
 from mpmlctl.runs import read_progress, write_progress
-from mpmlctl.sweep import Cell, Counts, Display, Monitor, Sweep, counts, last_error
+from mpmlctl.sweep import Cell, Counts, Display, Monitor, Sweep, counts, exit_error, last_error
 
 Files = dict[str, bytes]
 POLL_S = 0.2
@@ -202,7 +202,7 @@ def run_ray(sweep: Sweep, address: str | None, jobs: int, retries: int, monitor:
                     write_progress(sweep.progress_path(cell), update["steps"], sweep.steps)
                     if update["exit"] is None:
                         continue
-                    code, error = update["exit"], f"exit code {update['exit']}: {update['error']}"
+                    code, error = update["exit"], exit_error(update["exit"], update["error"])
                 del active[stream]
                 attempts[cell.name] = attempts.get(cell.name, 0) + 1
                 state = sweep.settle(cell, code, error, attempts[cell.name], retries)

@@ -235,6 +235,39 @@ def test_the_process_split_is_the_one_with_the_most_steps_left_and_only_if_worth
     assert three.proc.terminated and not short.proc.terminated  # type: ignore[attr-defined]
 
 
+class _LaunchSweep:
+    """What ``_launch`` uses of a sweep: a cell's run folder, the command of its process, its status."""
+
+    def __init__(self, folder: Path, command: list[str]) -> None:
+        self.folder, self.command = folder, command
+
+    def run_dir(self, cell: Cell) -> Path:
+        return self.folder / "runs" / cell.name
+
+    def batch_command(self, cells: list[Cell]) -> list[str]:
+        return self.command
+
+    def record(self, cell: Cell, state: str) -> None:
+        pass
+
+
+def test_a_process_is_reported_by_its_own_words_not_by_an_earlier_process_of_its_cell(tmp_path: Path) -> None:
+    cell = Cell("point", 0, ())
+    log = tmp_path / "runs" / "point" / ".s0.log"
+    log.parent.mkdir(parents=True)
+    log.write_text("error: non-finite action at step 7 (an earlier attempt)\n")
+
+    def ended(code: str) -> str:
+        job = sweep_module._launch(_LaunchSweep(tmp_path, [sys.executable, "-c", code]), [cell])  # type: ignore[arg-type]
+        return sweep_module.exit_error(job.proc.wait(), sweep_module.last_error(job.log, job.log_start))
+
+    assert ended("import os, signal; os.kill(os.getpid(), signal.SIGKILL)") == "exit code -9 (SIGKILL): no output"
+    assert ended("import sys; sys.exit('error: the serial port went away')") == (
+        "exit code 1: error: the serial port went away"
+    )
+    assert "an earlier attempt" in log.read_text()  # the log keeps every process's words
+
+
 def test_rerun_skips_completed_cells(local_sweep: Path, runner: CliRunner) -> None:
     before = {p: p.stat().st_mtime_ns for p in local_sweep.glob("runs/*/*/final/meta.json")}
     profile = local_sweep.parent / "base.toml"
