@@ -32,7 +32,8 @@ class GridPoint:
     violations: Stat
     steps: Stat
     per_run: dict[str, list[float]] = field(default_factory=dict)
-    """The finished runs' own sums, by measure ("falls", "violations"), for tests between grid points."""
+    """The finished runs' own sums, by measure ("falls", "violations"), for tests between grid points, and
+    their learning steps ("steps")."""
 
     @property
     def learner(self) -> str:
@@ -63,7 +64,7 @@ def summarize(folder: Path) -> list[GridPoint]:
                 failed += 1
         values = {"learner.plugin": str(manifest["base"].get("learner", {}).get("plugin", ""))}
         values.update(dict(v.split("=", 1) for v in cells[0]["overrides"]))
-        per_run = {"falls": falls, "violations": violations}
+        per_run = {"falls": falls, "violations": violations, "steps": steps}
         points.append(
             GridPoint(profile, values, len(falls), failed, stat(falls), stat(violations), stat(steps), per_run)
         )
@@ -99,7 +100,7 @@ def draw_figure(points: list[GridPoint]) -> Figure:
         ax.grid(alpha=0.3, which="both")
     if axes[0].lines:
         fig.legend(*axes[0].get_legend_handles_labels(), loc="outside right upper")
-    axes[0].set_title(f"Safety during learning ({_shown(points)})", fontsize=10)
+    axes[0].set_title(f"Safety during learning\n({_shown(points)})", fontsize=10)
     axes[1].set_xlabel("exploration noise σ (fraction of 10.7745 V)")
     return fig
 
@@ -111,4 +112,13 @@ def _shown(points: list[GridPoint]) -> str:
         return "one seed per point: its values, no confidence interval"
     counts = str(seeds[0]) if len(seeds) == 1 else f"{seeds[0]}-{seeds[-1]}"
     one = ", no interval where there is one seed" if seeds[0] < 2 else ""
-    return f"mean and 95% CI over {counts} seeds{one}"
+    return f"mean and 95% CI over {counts} seeds{one}{_steps(points)}"
+
+
+def _steps(points: list[GridPoint]) -> str:
+    """How far the runs shown had learned: the paper counts over 10^6 steps, a staged sweep fewer."""
+    steps = [n for p in points for n in p.per_run.get("steps", [])]
+    if not steps:
+        return ""
+    lo, hi = min(steps), max(steps)
+    return f", {lo:,.0f} learning steps per run" if lo == hi else f", {lo:,.0f}-{hi:,.0f} learning steps per run"

@@ -13,10 +13,11 @@ from mpmlctl.sweep import SIGMA_KEY
 from mpmlctl.sweep_summary import GridPoint, draw_figure
 
 
-def point(learner: str, sigma: float, falls: list[float]) -> GridPoint:
+def point(learner: str, sigma: float, falls: list[float], steps: float = 300.0) -> GridPoint:
     values = {"learner.plugin": learner, SIGMA_KEY: str(sigma)}
-    zeros = [0.0] * len(falls)
-    return GridPoint(f"{learner}-{sigma}", values, len(falls), 0, cell(falls), cell(zeros), cell([300.0] * len(falls)))
+    zeros, at = [0.0] * len(falls), [steps] * len(falls)
+    per_run = {"falls": falls, "violations": zeros, "steps": at}
+    return GridPoint(f"{learner}-{sigma}", values, len(falls), 0, cell(falls), cell(zeros), cell(at), per_run)
 
 
 @pytest.fixture
@@ -45,6 +46,13 @@ def test_several_seeds_say_how_many(drawn: list[Figure]) -> None:
     assert "mean and 95% CI over 2-3 seeds" in fig.axes[0].get_title()
 
 
+def test_the_title_says_how_far_the_runs_had_learned(drawn: list[Figure]) -> None:
+    same = draw([point("dpg", 0.005, [9.0, 7.0], 200_000), point("cal", 0.1, [0.0, 0.0], 200_000)], drawn)
+    assert same.axes[0].get_title().endswith("over 2 seeds, 200,000 learning steps per run)")
+    staged = draw([point("dpg", 0.005, [9.0, 7.0], 1_000_000), point("cal", 0.1, [0.0, 0.0], 200_000)], drawn)
+    assert "200,000-1,000,000 learning steps per run" in staged.axes[0].get_title()
+
+
 def test_count_axes_do_not_go_below_zero(drawn: list[Figure]) -> None:
     fig = draw([point("mpml", 0.005, [0.0]), point("mpml", 0.1, [0.0])], drawn)
     for ax in fig.axes:
@@ -59,6 +67,13 @@ def test_the_legend_covers_no_data(drawn: list[Figure]) -> None:
     for ax in fig.axes:
         assert ax.get_legend() is None
         assert not legend.get_window_extent(renderer).overlaps(ax.get_window_extent(renderer))
+
+
+def test_a_long_title_stays_clear_of_the_legend(drawn: list[Figure]) -> None:
+    fig = draw([point("dpg", 0.005, [9.0, 7.0], 1_000_000), point("cal", 0.1, [0.0, 0.0], 200_000)], drawn)
+    renderer = fig.canvas.get_renderer()  # type: ignore[attr-defined]
+    (legend,) = fig.legends
+    assert not legend.get_window_extent(renderer).overlaps(fig.axes[0].title.get_window_extent(renderer))
 
 
 def test_a_grid_point_without_a_finished_seed_is_left_out(drawn: list[Figure]) -> None:
