@@ -157,6 +157,19 @@ def constraint_violation(q: FloatArray) -> bool:
     return _violation(q.tolist(), float(kin.com_x(q)))
 
 
+def constraint_excess(q: FloatArray) -> dict[str, float]:
+    """How far each constraint of ``constraint_violation`` is exceeded at ``q``: ankle, knee and hip beyond
+    their bounds (rad) and "com_x" outside [heel, tip] (m); 0 where it holds."""
+    q = np.asarray(q, dtype=float)
+    excess = {
+        joint: max(lo - value, value - hi, 0.0)
+        for joint, value, (lo, hi) in zip(params.JOINTS, q.tolist(), _BOUNDED, strict=False)
+    }
+    xc = float(kin.com_x(q))
+    excess["com_x"] = max(kin.heel_x() - xc, xc - kin.tip_x(), 0.0)
+    return excess
+
+
 # The rules on the kinematic terms (h, x_c, pitch, zdot), in plain floats: the functions above and
 # ``SquatTask.step`` differ only in how they evaluate the terms (numpy, or one compiled call a step).
 

@@ -6,6 +6,8 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import given
+from hypothesis import strategies as st
 from pydantic import ValidationError
 
 from mpmlctl.contracts import Observation
@@ -15,6 +17,7 @@ from mpmlctl.leo import params
 from mpmlctl.task import (
     SquatTask,
     TaskConfig,
+    constraint_excess,
     constraint_violation,
     cost,
     is_failure,
@@ -111,6 +114,21 @@ def test_constraint_violation() -> None:
     assert kin.com_x(forward) > kin.tip_x() and constraint_violation(forward)
     backward = q + np.array([-0.3, 0.0, 0.0, 0.0])
     assert kin.com_x(backward) < kin.heel_x() and constraint_violation(backward)
+
+
+@given(st.lists(st.floats(-3.2, 3.2), min_size=4, max_size=4))
+def test_the_excess_of_each_constraint_is_positive_exactly_where_one_is_violated(angles: list[float]) -> None:
+    q = np.array(angles)
+    excess = constraint_excess(q)
+    assert set(excess) == {"ankle", "knee", "hip", "com_x"} and min(excess.values()) >= 0.0
+    assert (max(excess.values()) > 0.0) == constraint_violation(q)
+
+
+def test_constraint_excess_measures_how_far() -> None:
+    q = params.STANDING.copy()
+    q[1] = -2.63  # the knee 0.1 rad past its lower bound
+    excess = constraint_excess(q)
+    assert excess["knee"] == pytest.approx(0.1) and excess["ankle"] == excess["hip"] == 0.0
 
 
 def test_episode_counts_switches_squats_and_violations() -> None:
