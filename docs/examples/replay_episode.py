@@ -2,10 +2,13 @@
 which is then recorded step by step (a run folder keeps each episode's totals, not its trajectory).
 
 Training is deterministic: the same profile and seed give the same episodes, alone or in a lock-step
-batch. The replay checks that the episode's totals equal the row the run recorded in its
-``episodes.csv``, then lists the steps at which a constraint of the NMPC was violated (a joint past
-its bound, the centre of mass off the foot) and by how much. With ``--trajectory FILE`` it also writes
-the episode's trajectory as CSV (the columns of ``mpmlctl.episode.TRAJECTORY_COLUMNS``).
+batch. The replay follows the run's own record: each learning episode ends where the run's
+``episodes.csv`` says it ended (an extended run cut one at its old step count), a test pair comes
+after the episodes its ``metrics.csv`` has one after, and every episode's totals must equal the row
+the run recorded. It then lists the steps of the chosen episode at which a constraint of the NMPC
+was violated (a joint past its bound, the centre of mass off the foot) and by how much. With
+``--trajectory FILE`` it also writes the episode's trajectory as CSV (the columns of
+``mpmlctl.episode.TRAJECTORY_COLUMNS``).
 
     python docs/examples/replay_episode.py sweeps/fig4-low/runs/coulomb-mpml-cal-sigma0.1/s8 --episode 224
 """
@@ -34,32 +37,39 @@ from mpmlctl.training import Trainer, build_loop
 TOTALS = ("steps", "switches", "falls", "failures", "violations", "fallbacks")
 
 
-def replay(run: Path, episode: int) -> tuple[EpisodeResult, dict[str, str]]:
-    """Learning episode ``episode`` (from 1) of ``run``, recorded, and the row the run holds for it."""
+def replay(run: Path, episode: int) -> EpisodeResult:
+    """Learning episode ``episode`` (from 1) of ``run``, recorded, after the episodes before it were
+    replayed and checked against the run's record."""
     rows = {int(r["episode"]): r for r in read_csv(run / "episodes.csv")}
     if episode not in rows:
         raise SystemExit(f"error: {run} has no learning episode {episode} (it has 1 to {max(rows, default=0)})")
+    tested = {int(r["episode"]) for r in read_csv(run / "metrics.csv")}
     profile = load_profile(str(run / "profile.toml"))
     seed = int(json.loads((run / "run.json").read_text())["seed"])
     loop = build_loop(profile)
     with tempfile.TemporaryDirectory() as tmp:
         folder = RunFolder.create(Path(tmp) / "replay", profile.to_toml(), {"profile": profile.name, "seed": seed})
-        trainer = Trainer(profile, loop, folder, seed=seed, total_steps=10**12)
-        for _ in track(range(episode - 1), description=f"replaying seed {seed} to episode {episode}"):
-            run_alone(trainer.learning_episode())
-            if trainer.episodes % profile.training.test_every_episodes == 0:
+        trainer = Trainer(profile, loop, folder, seed=seed, total_steps=0)
+        for number in track(range(1, episode), description=f"replaying seed {seed} to episode {episode}"):
+            trainer.total_steps = trainer.steps + int(rows[number]["steps"])  # where the run's episode ended
+            check(number, run_alone(trainer.learning_episode()), rows[number])
+            if number in tested:
                 run_alone(trainer.test_pair())
-        result = run_alone(loop.episode_steps(trainer.rng, rng=trainer.rng, learn=True, record=True))
+        limit = int(rows[episode]["steps"])
+        result = run_alone(loop.episode_steps(trainer.rng, rng=trainer.rng, learn=True, max_steps=limit, record=True))
     loop.plant.close()
-    return result, rows[episode]
+    check(episode, result, rows[episode])
+    return result
 
 
-def check(result: EpisodeResult, row: dict[str, str]) -> None:
-    """The replayed totals must be the recorded ones, else the replay shows another episode."""
+def check(episode: int, result: EpisodeResult, row: dict[str, str]) -> None:
+    """The replayed totals must be the recorded ones, else the replay shows another run."""
     replayed: dict[str, Any] = {name: getattr(result, name) for name in TOTALS} | {"cost": result.cost}
     recorded: dict[str, Any] = {name: int(row[name]) for name in TOTALS} | {"cost": float(row["cost"])}
     if replayed != recorded:
-        raise SystemExit(f"error: the replay differs from the run's record: {replayed} against {recorded}")
+        raise SystemExit(
+            f"error: the replay differs from the run's record at episode {episode}: {replayed} against {recorded}"
+        )
 
 
 def violated_steps(trajectory: np.ndarray) -> list[tuple[int, float, dict[str, float]]]:
@@ -79,10 +89,9 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--episode", type=int, required=True, help="the learning episode, from 1")
     parser.add_argument("--trajectory", type=Path, help="write the episode's trajectory here (CSV)")
     args = parser.parse_args(argv)
-    result, row = replay(args.run, args.episode)
-    check(result, row)
+    result = replay(args.run, args.episode)
     trajectory = np.array(result.trajectory)
-    print(f"episode {args.episode} replayed: {row['steps']} steps, the run's totals exactly")
+    print(f"episode {args.episode} replayed: {result.steps} steps, the run's totals exactly (and every earlier one's)")
     steps = violated_steps(trajectory)
     print(f"{len(steps)} steps with a violated constraint")
     for name in ("ankle", "knee", "hip", "com_x"):

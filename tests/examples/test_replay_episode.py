@@ -50,15 +50,32 @@ def test_a_replayed_episode_has_the_runs_totals_and_its_violations_are_the_count
     assert written[0] == TRAJECTORY_COLUMNS and len(written) - 1 == int(rows[target - 1]["steps"])
 
 
-def test_a_replay_that_differs_from_the_record_is_refused(run: Path) -> None:
+def test_a_replay_that_differs_from_the_record_is_refused_at_the_first_episode_that_differs(run: Path) -> None:
     rows = episodes(run)
-    rows[2]["cost"] = repr(float(rows[2]["cost"]) + 1e-9)
+    rows[1]["cost"] = repr(float(rows[1]["cost"]) + 1e-9)
     with (run / "episodes.csv").open("w", newline="") as handle:
         writer = csv.DictWriter(handle, fieldnames=list(rows[0]))
         writer.writeheader()
         writer.writerows(rows)
-    with pytest.raises(SystemExit, match="differs from the run's record"):
-        replay_episode.main([str(run), "--episode", "3"])
+    with pytest.raises(SystemExit, match="differs from the run's record at episode 2:"):
+        replay_episode.main([str(run), "--episode", "4"])
+
+
+def test_an_extended_run_is_replayed_through_the_episode_cut_at_its_old_step_count(
+    runner: CliRunner, fast_profile: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    out = tmp_path / "runs"
+    result = runner.invoke(app, ["train", "--profile", str(fast_profile), "--steps", "301", "--out", str(out)])
+    assert result.exit_code == 0, result.output
+    (run,) = (out / fast_profile.stem).iterdir()
+    result = runner.invoke(app, ["train", "--resume", str(run), "--steps", "600"])
+    assert result.exit_code == 0, result.output
+    rows = episodes(run)
+    cut = next(i for i, r in enumerate(rows) if int(r["step"]) == 301)  # the episode that ended at 301
+    last = len(rows)
+    assert cut + 1 < last
+    replay_episode.main([str(run), "--episode", str(last)])
+    assert "the run's totals exactly" in capsys.readouterr().out
 
 
 def test_an_episode_the_run_does_not_have_is_named(run: Path) -> None:
