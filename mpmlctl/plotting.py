@@ -17,7 +17,6 @@ A hardware run is never re-run: it has learning curves only, without a nominal l
 
 from __future__ import annotations
 
-import functools
 from collections import defaultdict
 from dataclasses import dataclass
 from pathlib import Path
@@ -139,6 +138,15 @@ def _heats_up(rows: list[dict[str, str]]) -> bool:
     return bool(np.any(np.abs(recorded - params.AMBIENT_TEMPERATURE) > 1e-9))
 
 
+def _latest_at_common_steps(series: list[tuple[np.ndarray, np.ndarray]]) -> tuple[np.ndarray, np.ndarray]:
+    """Runs test at different steps when their episodes end early (a fall, a switch): at every test
+    step of any run, from the last run's first test to the first run's last, each run counts with its
+    latest test value (one row per run). Runs that test at the same steps keep exactly their values."""
+    steps = np.unique(np.concatenate([s[0] for s in series]))
+    steps = steps[(steps >= max(s[0][0] for s in series)) & (steps <= min(s[0][-1] for s in series))]
+    return steps, np.array([s[1][np.searchsorted(s[0], steps, side="right") - 1] for s in series])
+
+
 def _band(values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     mean = values.mean(axis=0)
     if values.shape[0] < 2:
@@ -166,9 +174,8 @@ def draw_learning_curves(runs: list[PlotRun]) -> Figure | None:
         nominal = None if first.hardware else [_greedy(nominal_profile(first.profile), None, pose) for pose in POSES]
         for ax, (key, _) in zip(axes, curves, strict=True):
             pose = "standing" if key.endswith("_l") else "sitting"
-            series = [_series(rows, key, pose) for rows in members]
-            steps = functools.reduce(np.intersect1d, [s[0] for s in series])  # test steps every run has
-            mean, half = _band(np.array([s[1][np.isin(s[0], steps)] for s in series]))
+            steps, values = _latest_at_common_steps([_series(rows, key, pose) for rows in members])
+            mean, half = _band(values)
             runs_text = "1 run" if len(members) == 1 else f"{len(members)} runs"
             marker = "o" if len(steps) == 1 else None  # a single test pair is a point, not a line
             ax.plot(steps, mean, color=color, marker=marker, clip_on=False, label=f"{name} ({runs_text})")
@@ -285,13 +292,8 @@ def draw_sample_efficiency(runs: list[PlotRun], references: list[Profile]) -> Fi
         return None
     fig, ax = plt.subplots(figsize=(10, 4.2), layout="constrained")
     for index, (name, members) in enumerate(sorted(groups.items())):
-        series = [_series(rows, "squats", "sitting") for rows in members]
-        # Runs test at different steps when their episodes end early: each run counts with its latest
-        # test pair at every step from the last run's first test on.
-        steps = np.unique(np.concatenate([s[0] for s in series]))
-        steps = steps[steps >= max(s[0][0] for s in series)]
-        latest = [s[1][np.searchsorted(s[0], steps, side="right") - 1] for s in series]
-        mean, half = _band(np.array(latest))
+        steps, values = _latest_at_common_steps([_series(rows, "squats", "sitting") for rows in members])
+        mean, half = _band(values)
         runs_text = "1 run" if len(members) == 1 else f"{len(members)} runs"
         ax.plot(steps, mean, color=f"C{index}", marker="o" if len(steps) == 1 else None, label=f"{name} ({runs_text})")
         ax.fill_between(steps, np.maximum(mean - half, 0.0), mean + half, color=f"C{index}", alpha=0.25, linewidth=0)

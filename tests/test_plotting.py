@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import csv
+import shutil
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -160,4 +162,36 @@ def test_a_plant_that_heats_up_gets_a_temperature_panel(tmp_path: Path, fast_lea
     assert "temperature" in last.get_ylabel() and len(fig.axes) == len(plotting.CURVES) + 1
     (curve,) = [line for line in last.get_lines() if line.get_label() == "warm (1 run)"]
     assert np.allclose(curve.get_ydata(), np.add(temperatures[0::2], temperatures[1::2]) / 2)
+    plt.close(fig)
+
+
+def test_runs_that_test_at_different_steps_are_drawn_over_their_common_span(
+    runs: list[plotting.PlotRun], tmp_path: Path
+) -> None:
+    """DPG's episodes end at a fall, so its runs test at different steps; a curve is still drawn, each
+    run counting with its latest test pair, and it ends where the shortest run ends."""
+    (fast,) = [r for r in runs if r.name == "fast"]
+    rows = read_csv(fast.path / "metrics.csv")
+    assert len(rows) >= 6
+    shifted = [{**row, "step": str(int(row["step"]) + 7)} for row in rows[:-2]]  # later, one pair fewer
+    copies = []
+    for name, content in [("a", rows), ("b", shifted)]:
+        shutil.copytree(fast.path, tmp_path / name)
+        with (tmp_path / name / "metrics.csv").open("w", newline="") as out:
+            writer = csv.DictWriter(out, fieldnames=list(rows[0]))
+            writer.writeheader()
+            writer.writerows(content)
+        copies.append(plotting.PlotRun(tmp_path / name, fast.profile, fast.hardware))
+    fig = plotting.draw_learning_curves(copies)
+    assert fig is not None
+    (curve,) = [line for line in fig.axes[0].get_lines() if line.get_label() == "fast (2 runs)"]
+
+    def sitting(table: list[dict[str, str]]) -> list[tuple[int, float]]:
+        return [(int(r["step"]), float(r["L_u"])) for r in table if r["pose"] == "sitting"]
+
+    a, b = sitting(rows), sitting(shifted)
+    expected_steps = sorted({s for s, _ in a + b if b[0][0] <= s <= b[-1][0]})
+    latest = [[v for s, v in run if s <= step][-1] for step in expected_steps for run in (a, b)]
+    assert np.array_equal(np.asarray(curve.get_xdata()), expected_steps)
+    assert np.allclose(curve.get_ydata(), np.mean(np.reshape(latest, (-1, 2)), axis=1))
     plt.close(fig)
