@@ -140,7 +140,7 @@ def _heats_up(rows: list[dict[str, str]]) -> bool:
 
 def _latest_at_common_steps(series: list[tuple[np.ndarray, np.ndarray]]) -> tuple[np.ndarray, np.ndarray]:
     """Runs test at different steps when their episodes end early (a fall, a switch): at every test
-    step of any run, from the last run's first test to the first run's last, each run counts with its
+    step of any run, from the latest first test to the earliest last test, each run counts with its
     latest test value (one row per run). Runs that test at the same steps keep exactly their values."""
     steps = np.unique(np.concatenate([s[0] for s in series]))
     steps = steps[(steps >= max(s[0][0] for s in series)) & (steps <= min(s[0][-1] for s in series))]
