@@ -47,17 +47,20 @@ def replay(run: Path, episode: int) -> EpisodeResult:
     profile = load_profile(str(run / "profile.toml"))
     seed = int(json.loads((run / "run.json").read_text())["seed"])
     loop = build_loop(profile)
-    with tempfile.TemporaryDirectory() as tmp:
-        folder = RunFolder.create(Path(tmp) / "replay", profile.to_toml(), {"profile": profile.name, "seed": seed})
-        trainer = Trainer(profile, loop, folder, seed=seed, total_steps=0)
-        for number in track(range(1, episode), description=f"replaying seed {seed} to episode {episode}"):
-            trainer.total_steps = trainer.steps + int(rows[number]["steps"])  # where the run's episode ended
-            check(number, run_alone(trainer.learning_episode()), rows[number])
-            if number in tested:
-                run_alone(trainer.test_pair())
-        limit = int(rows[episode]["steps"])
-        result = run_alone(loop.episode_steps(trainer.rng, rng=trainer.rng, learn=True, max_steps=limit, record=True))
-    loop.plant.close()
+    try:
+        with tempfile.TemporaryDirectory() as tmp:
+            folder = RunFolder.create(Path(tmp) / "replay", profile.to_toml(), {"profile": profile.name, "seed": seed})
+            trainer = Trainer(profile, loop, folder, seed=seed, total_steps=0)
+            for number in track(range(1, episode), description=f"replaying seed {seed} to episode {episode}"):
+                trainer.total_steps = trainer.steps + int(rows[number]["steps"])  # where the run's episode ended
+                check(number, run_alone(trainer.learning_episode()), rows[number])
+                if number in tested:
+                    run_alone(trainer.test_pair())
+            limit = int(rows[episode]["steps"])
+            steps = loop.episode_steps(trainer.rng, rng=trainer.rng, learn=True, max_steps=limit, record=True)
+            result = run_alone(steps)
+    finally:
+        loop.plant.close()  # also when a replayed episode differs from the record
     check(episode, result, rows[episode])
     return result
 
