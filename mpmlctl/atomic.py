@@ -1,9 +1,12 @@
-"""Atomic file writes: a temporary file in the same folder, fsync, then rename over the target."""
+"""Atomic file writes: a temporary file in the same folder, fsync, then rename over the target.
+
+Writes in progress have names starting with a dot; ``visible_files`` lists what they leave alone."""
 
 from __future__ import annotations
 
 import os
 import tempfile
+from collections.abc import Iterator
 from pathlib import Path
 
 
@@ -13,6 +16,17 @@ def fsync_dir(folder: Path) -> None:
         os.fsync(fd)
     finally:
         os.close(fd)
+
+
+def visible_files(root: Path) -> Iterator[Path]:
+    """The files under ``root`` that no write is staging: dot names are skipped and dot folders not entered.
+
+    Another process may rename and prune folders meanwhile: one that vanishes mid-walk is left out
+    (``os.walk`` ignores it, where ``Path.rglob`` raises).
+    """
+    for folder, subfolders, files in os.walk(root):
+        subfolders[:] = [name for name in subfolders if not name.startswith(".")]
+        yield from (Path(folder, name) for name in files if not name.startswith("."))
 
 
 def _umask() -> int:

@@ -24,6 +24,7 @@ from typing import Any
 
 import numpy as np
 
+from mpmlctl.atomic import visible_files
 from mpmlctl.contracts import State
 from mpmlctl.episode import TRAJECTORY_COLUMNS, EpisodeResult, Loop
 from mpmlctl.errors import RunError
@@ -172,7 +173,8 @@ def spec_for_path(path: Path) -> Spec:
 
 
 def runs_under(root: Path) -> list[Path]:
-    return sorted(p.parent for p in root.rglob("run.json")) if root.is_dir() else []
+    """Run folders under ``root``, also while a sweep creates runs there (staged in dot folders)."""
+    return sorted(p.parent for p in visible_files(root) if p.name == "run.json")
 
 
 def is_hardware(profile: Profile) -> bool:

@@ -22,7 +22,7 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any, TypedDict
 
-from mpmlctl.atomic import fsync_dir, write_bytes
+from mpmlctl.atomic import fsync_dir, visible_files, write_bytes
 from mpmlctl.errors import ConfigError
 from mpmlctl.runs import read_progress, write_progress
 from mpmlctl.sweep import Cell, Counts, Display, Monitor, Sweep, counts, exit_error, last_error
@@ -67,18 +67,14 @@ def _unit(rel: Path) -> str:
 
 
 def units(run: Path) -> dict[str, dict[str, tuple[int, int]]]:
-    """unit -> {file: (mtime ns, size)}, leaving out what is being written (names starting with a dot)."""
+    """unit -> {file: (mtime ns, size)}, leaving out what is being written, while training writes on."""
     found: dict[str, dict[str, tuple[int, int]]] = {}
-    if not run.is_dir():
-        return found
-    for path in run.rglob("*"):
-        rel = path.relative_to(run)
+    for path in visible_files(run):
         try:
-            if any(part.startswith(".") for part in rel.parts) or not path.is_file():
-                continue
             stat = path.stat()
         except OSError:  # pruned while we looked
             continue
+        rel = path.relative_to(run)
         found.setdefault(_unit(rel), {})[rel.as_posix()] = (stat.st_mtime_ns, stat.st_size)
     return found
 

@@ -2,9 +2,10 @@
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Any
 
-from mpmlctl.evaluation import steps_to_learn
+from mpmlctl.evaluation import runs_under, steps_to_learn
 
 
 def pair(step: int, sitting: int, standing: int) -> list[dict[str, Any]]:
@@ -20,3 +21,13 @@ def test_the_first_pair_with_three_squats_in_both_episodes_counts() -> None:
     assert steps_to_learn(pair(1000, 5, 9) + pair(2000, 0, 0)) is None
     assert steps_to_learn([]) is None
     assert steps_to_learn(pair(1000, 6, 6)[:1]) is None  # a lone first half of a pair is no pair
+
+
+def test_a_run_still_being_created_is_not_listed(tmp_path: Path) -> None:
+    """A sweep stages a new run in a dot folder, with its run.json, until it renames it into place."""
+    staged = ("runs/a/.s1.x7k2.creating/run.json", "runs/a/s0/checkpoints/.000000040.staging/x")
+    for rel in ("runs/a/s0/run.json", *staged):
+        (tmp_path / rel).parent.mkdir(parents=True, exist_ok=True)
+        (tmp_path / rel).write_text("{}")
+    assert runs_under(tmp_path / "runs") == [tmp_path / "runs" / "a" / "s0"]
+    assert runs_under(tmp_path / "runs" / "a" / "s0" / "run.json") == []  # not a folder

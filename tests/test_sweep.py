@@ -13,6 +13,7 @@ import time
 import tomllib
 from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -537,6 +538,52 @@ def test_a_workers_run_folder_is_mirrored_one_checkpoint_at_a_time(tmp_path: Pat
     shutil.rmtree(worker)  # a fresh run that failed before its first checkpoint removes its folder
     ship()
     assert not driver.exists()
+
+
+def test_a_folder_that_vanishes_while_the_worker_looks_is_skipped(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Training renames a staged checkpoint and prunes an old one between the worker's listing of
+    ``checkpoints`` and its look inside them (a Ray retry once failed on this race)."""
+    run = tmp_path / "run"
+    for rel in ("run.json", "checkpoints/000000020/meta.json", "checkpoints/.000000040.staging/meta.json"):
+        (run / rel).parent.mkdir(parents=True, exist_ok=True)
+        (run / rel).write_text(rel)
+    real_scandir = os.scandir
+    seen: list[os.DirEntry[str]] = []
+
+    def training_moves_on(path: Any) -> Any:
+        if isinstance(path, int) or Path(path).name != "checkpoints":  # rmtree scans by descriptor
+            return real_scandir(path)
+        if not seen:  # every listing of it was made before training renamed and pruned
+            seen.extend(real_scandir(path))
+            os.rename(run / "checkpoints" / ".000000040.staging", run / "checkpoints" / "000000040")
+            shutil.rmtree(run / "checkpoints" / "000000020")
+        return _Listing(seen)
+
+    monkeypatch.setattr(os, "scandir", training_moves_on)
+    assert set(units(run)) == {"run.json"}  # nothing half-seen; the next look ships 000000040
+    monkeypatch.setattr(os, "scandir", real_scandir)
+    assert set(units(run)) == {"run.json", "checkpoints/000000040"}
+
+
+class _Listing:
+    """A finished ``os.scandir`` listing, usable as one."""
+
+    def __init__(self, entries: list[os.DirEntry[str]]) -> None:
+        self.entries = iter(entries)
+
+    def __iter__(self) -> _Listing:
+        return self
+
+    def __next__(self) -> os.DirEntry[str]:
+        return next(self.entries)
+
+    def __enter__(self) -> _Listing:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        return None
 
 
 def test_the_display_counts_at_most_once_a_period(tmp_path: Path, base: Path) -> None:
