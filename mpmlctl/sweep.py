@@ -91,7 +91,8 @@ def cell_profile(base: Profile, cell: Cell, overrides: Sequence[str] = ()) -> Pr
 
     A swapped-in learner starts from its own defaults plus the learner keys given on the command line
     (``overrides``, the sweep's --set, then the grid's): the base profile's [learner] settings, defaults
-    or not, are those of the base learner. A learner that needs no controller runs without one.
+    or not, are those of the base learner, and its description says so. A learner that needs no
+    controller runs without one.
     """
     raw, _ = apply_overrides(base.resolved(), cell.overrides)
     plugin = raw.get("learner", {}).get("plugin")
@@ -102,6 +103,8 @@ def cell_profile(base: Profile, cell: Cell, overrides: Sequence[str] = ()) -> Pr
         raw["learner"] = {k: v for k, v in explicit.items() if k == "plugin" or k in learner.Config.model_fields}
         if not getattr(learner, "needs_controller", True):
             raw.pop("controller", None)
+        swapped = f"learner '{plugin}' (its own defaults) in place of '{_plugin(base.learner)}'"
+        raw["description"] = f"{swapped} in: {base.description}"
     set_keys = apply_overrides({}, overrides)[1]
     return profile_from_dict(raw, cell.profile, f"sweep grid point '{cell.profile}'", set_keys)
 

@@ -117,6 +117,8 @@ def test_a_swapped_in_learner_has_its_defaults_and_the_command_lines_keys(
         cell = tomllib.loads((tmp_path / "sw" / "profiles" / f"base-{learner}-sigma0.1.toml").read_text())
         defaults = load_plugin("learners", learner).Config().model_dump(mode="json", exclude_none=True)
         assert cell["learner"] == {"plugin": learner, **defaults, **settings}
+        swapped = f"learner '{learner}' (its own defaults) in place of '{first}' in: fast sweep base for tests"
+        assert cell["description"] == (swapped if learner == second else "fast sweep base for tests")
 
 
 def test_summary_table_and_figure(local_sweep: Path, runner: CliRunner) -> None:
