@@ -23,7 +23,7 @@ from mpmlctl.plugin_errors import plugin_call
 from mpmlctl.registry import KIND, Group, load_plugin
 from mpmlctl.task import TaskConfig
 
-BUILTIN_DIR = Path(__file__).resolve().parent.parent / "profiles"
+BUILTIN_DIR = Path(__file__).resolve().parent / "builtin_profiles"
 SECTIONS: dict[str, Group] = {"plant": "plants", "controller": "controllers", "learner": "learners"}
 TOP_LEVEL = ("description", *SECTIONS, "task", "training")
 M = TypeVar("M", bound=BaseModel)

@@ -3,8 +3,11 @@
 from __future__ import annotations
 
 import math
+import subprocess
+import sys
 import types
 import typing
+from pathlib import Path
 from typing import Any
 
 import pytest
@@ -141,3 +144,27 @@ def test_show_keeps_none_values_when_asked() -> None:
     assert {"controller.udot_max", "controller.max_step_ms", "plant.friction.initial_temperature"} <= set(
         profile.unset_keys()
     )
+
+
+BUILD_PACKAGE = """
+import sys
+from setuptools.dist import Distribution
+dist = Distribution()
+dist.parse_config_files()
+dist.script_name = "setup.py"
+dist.get_command_obj("build_py").build_lib = sys.argv[1]
+dist.get_command_obj("egg_info").egg_base = sys.argv[1]  # leaves the checkout as it was
+dist.run_command("build_py")
+"""
+
+
+def test_a_package_install_carries_every_built_in_profile(tmp_path: Path) -> None:
+    """What a wheel (a non-editable install) holds: the packages as setuptools builds them."""
+    pytest.importorskip("setuptools")
+    root = Path(profiles.__file__).resolve().parents[1]
+    build = subprocess.run(
+        [sys.executable, "-c", BUILD_PACKAGE, str(tmp_path)], cwd=root, capture_output=True, text=True, timeout=120
+    )
+    assert build.returncode == 0, build.stderr
+    shipped = {p.name for p in (tmp_path / "mpmlctl" / profiles.BUILTIN_DIR.name).glob("*.toml")}
+    assert shipped == {p.name for p in profiles.BUILTIN_DIR.glob("*.toml")} and "sim-mpml.toml" in shipped
