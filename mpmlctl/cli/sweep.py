@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import math
 import os
-import time
 from collections.abc import Sequence
 from datetime import timedelta
 from pathlib import Path
@@ -22,6 +21,9 @@ from mpmlctl.training import check_steps
 
 LOG_PERIOD_S = 60.0
 """Where the display is not a terminal (a log file), a progress line at least this often, s."""
+RATE_WINDOW_S = 300.0
+"""The rate shown, and the time left, are over this last stretch of the sweep, s: its start (code being
+compiled), a pause or a change of load do not skew them for the rest of a long sweep."""
 
 
 def _csv(text: str | None) -> list[str]:
@@ -161,18 +163,21 @@ def sweep_command(
         TimeRemainingColumn(),
         console=console,
         disable=json_out,
+        speed_estimate_period=RATE_WINDOW_S,
     ) as bar:
         task = bar.add_task("sweep", total=total, cells="", rate=0.0)
-        start, first = time.monotonic(), None
+        start, first = bar.get_time(), None
         logged_at, logged_done = -math.inf, -1
 
         def show(c: Counts, final: bool = False) -> None:
             nonlocal first, logged_at, logged_done
             first = c.steps if first is None else first
-            now = time.monotonic()
-            rate = (c.steps - first) / max(now - start, 1e-9)
+            now = bar.get_time()
             cells = f"cells {c.done}/{len(sweep.cells)} done, {c.running} running, {c.failed} failed"
-            bar.update(task, completed=c.steps, rate=rate, cells=cells)
+            bar.update(task, completed=c.steps, cells=cells)
+            recent = bar.tasks[task].speed  # None until two samples fall in the window
+            rate = recent if recent is not None else (c.steps - first) / max(now - start, 1e-9)
+            bar.update(task, rate=rate)
             log_line = not console.is_terminal and not json_out  # a log file: a line per finished cell, and a minute's
             if log_line and (final or c.done != logged_done or now - logged_at >= LOG_PERIOD_S):
                 logged_at, logged_done = now, c.done
