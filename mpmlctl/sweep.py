@@ -103,8 +103,9 @@ def cell_profile(base: Profile, cell: Cell, overrides: Sequence[str] = ()) -> Pr
         raw["learner"] = {k: v for k, v in explicit.items() if k == "plugin" or k in learner.Config.model_fields}
         if not getattr(learner, "needs_controller", True):
             raw.pop("controller", None)
-        swapped = f"learner '{plugin}' (its own defaults) in place of '{_plugin(base.learner)}'"
-        raw["description"] = f"{swapped} in: {base.description}"
+        before = _plugin(base.learner)
+        swapped = f"in place of '{before}' in" if before else "added to"
+        raw["description"] = f"learner '{plugin}' (its own defaults) {swapped}: {base.description}"
     set_keys = apply_overrides({}, overrides)[1]
     return profile_from_dict(raw, cell.profile, f"sweep grid point '{cell.profile}'", set_keys)
 

@@ -121,6 +121,17 @@ def test_a_swapped_in_learner_has_its_defaults_and_the_command_lines_keys(
         assert cell["description"] == (swapped if learner == second else "fast sweep base for tests")
 
 
+def test_a_learner_added_to_a_profile_without_one_says_so(
+    tmp_path: Path, write_profile: Callable[[str, str], Path]
+) -> None:
+    text = BASE.replace('plugin = "pd"', 'plugin = "nmpc"').replace('[learner]\nplugin = "mpml"\n', "")
+    base = load_profile(str(write_profile("base", text)))
+    assert base.learner is None
+    Sweep(tmp_path / "sw", base, {"learner.plugin": ["cal"]}, seeds=1, steps=20).prepare()
+    cell = tomllib.loads((tmp_path / "sw" / "profiles" / "base-cal.toml").read_text())
+    assert cell["description"] == "learner 'cal' (its own defaults) added to: fast sweep base for tests"
+
+
 def test_summary_table_and_figure(local_sweep: Path, runner: CliRunner) -> None:
     result = runner.invoke(app, ["sweep", "--summary", str(local_sweep), "--json"])
     assert result.exit_code == 0, result.output
