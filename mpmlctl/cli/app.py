@@ -12,6 +12,7 @@ from typing import Any, ParamSpec, TypeVar
 
 import typer
 from rich.console import Console
+from rich.progress import Progress, TaskID
 
 from mpmlctl.errors import MpmlError
 from mpmlctl.interrupts import interrupt_exit_code, interrupting_signal, signals_interrupt
@@ -25,6 +26,18 @@ app = typer.Typer(
 )
 console = Console() if sys.stdout.isatty() else Console(width=160)
 """Wide when piped, so that tables in logs and docs are not cut."""
+RATE_WINDOW_S = 300.0
+"""Progress bars show the rate, and the time left, over this last stretch of work, s (their
+``speed_estimate_period``): the start (code being compiled), a pause or a change of load do not
+skew them for the rest of a long run or sweep."""
+
+
+def recent_rate(bar: Progress, task: TaskID, average: float) -> float:
+    """Steps/s over the bar's last ``RATE_WINDOW_S``; ``average`` until the window holds two samples."""
+    speed = bar.tasks[task].speed
+    return average if speed is None else speed
+
+
 P = ParamSpec("P")
 R = TypeVar("R")
 

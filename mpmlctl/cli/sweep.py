@@ -12,7 +12,7 @@ import typer
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 from rich.table import Table
 
-from mpmlctl.cli.app import JSON_OPTION, SET_OPTION, app, command, console, print_json
+from mpmlctl.cli.app import JSON_OPTION, RATE_WINDOW_S, SET_OPTION, app, command, console, print_json, recent_rate
 from mpmlctl.errors import ConfigError
 from mpmlctl.profiles import learns, load_profile
 from mpmlctl.registry import load_plugin
@@ -21,9 +21,6 @@ from mpmlctl.training import check_steps
 
 LOG_PERIOD_S = 60.0
 """Where the display is not a terminal (a log file), a progress line at least this often, s."""
-RATE_WINDOW_S = 300.0
-"""The rate shown, and the time left, are over this last stretch of the sweep, s: its start (code being
-compiled), a pause or a change of load do not skew them for the rest of a long sweep."""
 
 
 def _csv(text: str | None) -> list[str]:
@@ -175,8 +172,7 @@ def sweep_command(
             now = bar.get_time()
             cells = f"cells {c.done}/{len(sweep.cells)} done, {c.running} running, {c.failed} failed"
             bar.update(task, completed=c.steps, cells=cells)
-            recent = bar.tasks[task].speed  # None until two samples fall in the window
-            rate = recent if recent is not None else (c.steps - first) / max(now - start, 1e-9)
+            rate = recent_rate(bar, task, (c.steps - first) / max(now - start, 1e-9))
             bar.update(task, rate=rate)
             log_line = not console.is_terminal and not json_out  # a log file: a line per finished cell, and a minute's
             if log_line and (final or c.done != logged_done or now - logged_at >= LOG_PERIOD_S):

@@ -17,7 +17,7 @@ import typer
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TaskProgressColumn, TextColumn, TimeRemainingColumn
 from rich.table import Table
 
-from mpmlctl.cli.app import SET_OPTION, app, command, console
+from mpmlctl.cli.app import RATE_WINDOW_S, SET_OPTION, app, command, console, recent_rate
 from mpmlctl.episode import Loop
 from mpmlctl.errors import ConfigError, MpmlError, RunError
 from mpmlctl.interrupts import interrupt_exit_code
@@ -168,6 +168,7 @@ def _progress_bar() -> Progress:
         TextColumn("ep {task.fields[episodes]}  falls {task.fields[falls]}  test: {task.fields[test]}"),
         console=console,
         transient=False,
+        speed_estimate_period=RATE_WINDOW_S,
     )
 
 
@@ -363,10 +364,10 @@ def _display(bar: Progress, trainer: Trainer, progress_file: Path | None) -> Cal
 
     def show(p: TrainProgress) -> None:
         nonlocal logged_tests
-        elapsed = bar.tasks[task].elapsed or 1e-9
-        rate = (p.steps - start_steps) / elapsed
         test = _test_text(p.last_test)
-        bar.update(task, completed=p.steps, rate=rate, episodes=p.episodes, falls=p.falls, test=test)
+        bar.update(task, completed=p.steps, episodes=p.episodes, falls=p.falls, test=test)
+        rate = recent_rate(bar, task, (p.steps - start_steps) / (bar.tasks[task].elapsed or 1e-9))
+        bar.update(task, rate=rate)
         if not console.is_terminal and len(trainer.metrics) > logged_tests:  # a log file sees each test pair
             logged_tests = len(trainer.metrics)
             console.print(

@@ -20,6 +20,7 @@ from mpmlctl.cli import app
 from mpmlctl.cli import train as train_module
 from mpmlctl.cli.train import LEGEND
 from mpmlctl.errors import HardwareError
+from mpmlctl.training import Progress as TrainProgress
 
 WriteProfile = Callable[[str, str], Path]
 FAKE_MODULE = "mpmlctl_test_train_plants"
@@ -138,3 +139,28 @@ def test_the_output_says_what_u_l_and_squats_mean(runner: CliRunner, fast_profil
     assert LEGEND in result.stdout.replace("\n", " ")  # wrapped to the console width
     assert "L^u/E^u from the sitting start to the upper setpoint" in LEGEND
     assert "L^l/E^l from standing to the lower one" in LEGEND
+
+
+def test_a_runs_log_line_gives_the_rate_of_the_last_minutes(
+    monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """10 minutes at 1,000 steps/s, a 20-minute pause, 10 minutes at 100 steps/s: the line at the next
+    test pair says 100 steps/s, not the 275 averaged since the start."""
+    clock = [0.0]
+    monkeypatch.setattr(train_module.console, "get_time", lambda: clock[0])
+    total = 10_000_000
+    trainer: Any = types.SimpleNamespace(
+        profile=types.SimpleNamespace(name="p"), seed=0, total_steps=total, steps=0, episodes=0, metrics=[]
+    )
+    with train_module._progress_bar() as bar:
+        show = train_module._display(bar, trainer, None)
+        steps = 0
+        for seconds, rate in ((600, 1000), (1200, 0), (600, 100)):
+            for _ in range(seconds // 10):
+                clock[0] += 10.0
+                steps += 10 * rate
+                show(TrainProgress(steps=steps, total=total, episodes=0, falls=0, violations=0))
+        trainer.metrics.append({})  # a test pair was recorded: the log gets its line
+        show(TrainProgress(steps=steps, total=total, episodes=0, falls=0, violations=0))
+    (line,) = [line for line in capsys.readouterr().out.splitlines() if line.startswith("p s0: step")]
+    assert line.startswith(f"p s0: step {steps}/{total}  100 steps/s"), line
