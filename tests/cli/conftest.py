@@ -11,6 +11,7 @@ import pytest
 from typer.testing import CliRunner
 
 from mpmlctl.cli import app
+from mpmlctl.cli.app import console
 from mpmlctl.episode import EpisodeResult
 from mpmlctl.profiles import PluginSection, load_profile
 from mpmlctl.runs import Checkpoint, RunFolder, package_versions
@@ -94,3 +95,25 @@ def refused(runner: CliRunner) -> Refused:
         return lines[0]
 
     return check
+
+
+PACE = ((600, 1000), (1200, 0), (600, 100))
+"""(seconds, steps/s): 10 minutes at 1,000 steps/s, a 20-minute pause, 10 minutes at 100 steps/s. The
+rate of the last minutes is 100 steps/s; the average since the start, 275."""
+
+
+@pytest.fixture
+def paced_steps(monkeypatch: pytest.MonkeyPatch) -> Callable[[], Iterator[int]]:
+    """The console's clock under the test's control: each item is the step count after 10 more seconds of ``PACE``."""
+    clock = [0.0]
+    monkeypatch.setattr(console, "get_time", lambda: clock[0])
+
+    def steps() -> Iterator[int]:
+        done = 0
+        for seconds, rate in PACE:
+            for _ in range(seconds // 10):
+                clock[0] += 10.0
+                done += 10 * rate
+                yield done
+
+    return steps

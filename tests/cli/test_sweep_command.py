@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import re
+from collections.abc import Callable, Iterator
 from datetime import timedelta
 from pathlib import Path
 
@@ -11,28 +12,22 @@ from typer.testing import CliRunner
 
 from mpmlctl.cli import app
 from mpmlctl.cli import sweep as sweep_cli
-from mpmlctl.cli.app import console
 from mpmlctl.sweep import Counts, Monitor, Sweep
 
 TOTAL = 10_000_000
+Paced = Callable[[], Iterator[int]]
 
 
 def test_the_rate_and_time_left_are_those_of_the_last_minutes(
-    fast_profile: Path, runner: CliRunner, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+    fast_profile: Path, runner: CliRunner, tmp_path: Path, monkeypatch: pytest.MonkeyPatch, paced_steps: Paced
 ) -> None:
-    """10 minutes at 1,000 steps/s, a 20-minute pause (the sweep stopped), then 10 minutes at 100
-    steps/s: the last line says 100 steps/s, and the time left at that rate (the average since the
-    start, 275 steps/s, would promise the end almost three times too early)."""
-    clock = [0.0]
-    monkeypatch.setattr(console, "get_time", lambda: clock[0])
+    """After ``PACE``, the last line says 100 steps/s, and the time left at that rate (the average since
+    the start, 275 steps/s, would promise the end almost three times too early)."""
 
     def run_local(sweep: Sweep, jobs: int, retries: int, show: Monitor, batch: int | None) -> Counts:
         steps = 0
-        for seconds, rate in ((600, 1000), (1200, 0), (600, 100)):
-            for _ in range(seconds // 10):
-                clock[0] += 10.0
-                steps += 10 * rate
-                show(Counts(running=1, steps=steps))
+        for steps in paced_steps():
+            show(Counts(running=1, steps=steps))
         return Counts(running=1, steps=steps)
 
     monkeypatch.setattr(sweep_cli, "run_local", run_local)

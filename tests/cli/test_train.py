@@ -5,7 +5,7 @@ from __future__ import annotations
 import json
 import sys
 import types
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from importlib.metadata import EntryPoint
 from pathlib import Path
 from typing import Any
@@ -142,12 +142,9 @@ def test_the_output_says_what_u_l_and_squats_mean(runner: CliRunner, fast_profil
 
 
 def test_a_runs_log_line_gives_the_rate_of_the_last_minutes(
-    monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+    capsys: pytest.CaptureFixture[str], paced_steps: Callable[[], Iterator[int]]
 ) -> None:
-    """10 minutes at 1,000 steps/s, a 20-minute pause, 10 minutes at 100 steps/s: the line at the next
-    test pair says 100 steps/s, not the 275 averaged since the start."""
-    clock = [0.0]
-    monkeypatch.setattr(train_module.console, "get_time", lambda: clock[0])
+    """After ``PACE``, the line at the next test pair says 100 steps/s, not the 275 averaged since the start."""
     total = 10_000_000
     trainer: Any = types.SimpleNamespace(
         profile=types.SimpleNamespace(name="p"), seed=0, total_steps=total, steps=0, episodes=0, metrics=[]
@@ -155,11 +152,8 @@ def test_a_runs_log_line_gives_the_rate_of_the_last_minutes(
     with train_module._progress_bar() as bar:
         show = train_module._display(bar, trainer, None)
         steps = 0
-        for seconds, rate in ((600, 1000), (1200, 0), (600, 100)):
-            for _ in range(seconds // 10):
-                clock[0] += 10.0
-                steps += 10 * rate
-                show(TrainProgress(steps=steps, total=total, episodes=0, falls=0, violations=0))
+        for steps in paced_steps():
+            show(TrainProgress(steps=steps, total=total, episodes=0, falls=0, violations=0))
         trainer.metrics.append({})  # a test pair was recorded: the log gets its line
         show(TrainProgress(steps=steps, total=total, episodes=0, falls=0, violations=0))
     (line,) = [line for line in capsys.readouterr().out.splitlines() if line.startswith("p s0: step")]
