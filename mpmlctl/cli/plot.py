@@ -22,8 +22,9 @@ def plot_command(
         [], "--reference", "-r", help="A profile that learns nothing, drawn as a line in sample_efficiency.png."
     ),
 ) -> None:
-    """Draw learning curves (Fig. 3), root-height trajectories (Fig. 5), knee control (Fig. 7) and the
-    sample efficiency (squats against steps of plant data).
+    """Draw learning curves (Fig. 3), root height (Fig. 5), knee control (Fig. 7) and sample efficiency.
+
+    The sample efficiency is squats against steps of plant data.
 
     Hardware runs are never re-run: they appear in the learning curves, from their records, only."""
     from mpmlctl import plotting
