@@ -1,9 +1,11 @@
 """Greedy test episodes of runs, policy files or profiles, aggregated into the paper's Table I.
 
 A run is shown by default as its record: the last greedy test pair of its final (or newest) checkpoint,
-read back without building a plant. ``rerun`` runs those greedy episodes again on the run's plant; a
-hardware plant (``dynamixel``, or any plant class with ``realtime = True``) only for a target the user
-named with ``hardware`` (``--rerun-hardware``). Dry runs of hardware have no results and are left out.
+read back without building a plant. A run without a final checkpoint (still training, or stopped) is
+marked unfinished, with the learning steps of the checkpoint shown. ``rerun`` runs those greedy
+episodes again on the run's plant; a hardware plant (``dynamixel``, or any plant class with
+``realtime = True``) only for a target the user named with ``hardware`` (``--rerun-hardware``). Dry
+runs of hardware have no results and are left out.
 
 L^u / E^u: cost / mismatch summed from the sitting start until the first switch (to the upper
 setpoint); L^l / E^l: the same from the standing start. A setpoint never reached sums the whole
@@ -18,7 +20,7 @@ import math
 import multiprocessing
 import re
 from concurrent.futures import ProcessPoolExecutor
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -102,6 +104,8 @@ class Evaluated:
     """A run's learning history is known (its recorded test pairs): ``learned_at`` means something."""
     learned_at: int | None = None
     """Learning steps at the run's first recorded test pair with ``LEARNED_SQUATS`` in both episodes."""
+    unfinished_at: int | None = None
+    """A run with no final checkpoint yet: the learning steps of the newest one, which is shown."""
 
     def per_pose(self, pose: int) -> list[TestEpisode]:
         return [e for e in self.episodes if e.pose == pose]
@@ -228,6 +232,8 @@ class Source:
     """What a learning controller (``LearningController``) learned, for a run."""
     metrics: list[dict[str, Any]] | None = None
     """A run's recorded test episodes (its learning history); None for a policy or a profile."""
+    unfinished_at: int | None = None
+    """See ``Evaluated.unfinished_at``."""
 
 
 def restore_controller(loop: Loop, state: State | None) -> None:
@@ -238,10 +244,15 @@ def restore_controller(loop: Loop, state: State | None) -> None:
 
 def last_checkpoint(path: Path) -> Checkpoint:
     """A run's final checkpoint, else its newest one (verified), holding at least one test pair."""
-    ckpt = load_checkpoint(path / "final") if (path / "final").is_dir() else RunFolder(path).latest_checkpoint()
+    ckpt = load_checkpoint(path / "final") if is_finished(path) else RunFolder(path).latest_checkpoint()
     if ckpt is None or not ckpt.metrics:
         raise RunError(f"run '{path}' has no completed test episode yet; train it longer (or resume it) first")
     return ckpt
+
+
+def is_finished(path: Path) -> bool:
+    """The run trained all its steps: training writes ``final`` last."""
+    return (path / "final").is_dir()
 
 
 def resolve(spec: Spec) -> Source:
@@ -252,7 +263,7 @@ def resolve(spec: Spec) -> Source:
         controller = {k[len(CONTROLLER_PREFIX) :]: v for k, v in ckpt.arrays.items() if k.startswith(CONTROLLER_PREFIX)}
         return Source(
             spec.target, RunFolder(path).profile(), learner_state=learner, controller_state=controller,
-            metrics=ckpt.metrics,
+            metrics=ckpt.metrics, unfinished_at=None if is_finished(path) else ckpt.steps,
         )  # fmt: skip
     if spec.kind == "policy":
         policy = read_policy(Path(spec.target))
@@ -274,7 +285,7 @@ def recorded(path: Path) -> Evaluated:
     profile = RunFolder(path).profile()
     return Evaluated(
         str(path), profile.name, model_label(profile), method_label(profile), episodes, recorded=True,
-        history=True, learned_at=steps_to_learn(ckpt.metrics),
+        history=True, learned_at=steps_to_learn(ckpt.metrics), unfinished_at=None if is_finished(path) else ckpt.steps,
     )  # fmt: skip
 
 
@@ -308,6 +319,7 @@ def evaluate(spec: Spec, episodes: int = 1, save_dir: str | None = None) -> Eval
     evaluated = Evaluated(source.label, profile.name, model_label(profile), method_label(profile), tests)
     if source.metrics is not None:
         evaluated.history, evaluated.learned_at = True, steps_to_learn(source.metrics)
+    evaluated.unfinished_at = source.unfinished_at
     return evaluated
 
 
@@ -380,6 +392,8 @@ class TableRow:
     """Each run's squats (mean of its greedy episodes), in the order the runs were given."""
     learned_at: list[int | None] | None = None
     """Each run's ``Evaluated.learned_at``; None when the row's sources have no learning history."""
+    unfinished_at: list[int] = field(default_factory=list)
+    """The learning steps of each unfinished run in the row (``Evaluated.unfinished_at``)."""
 
     @property
     def learned(self) -> Cell:
@@ -411,6 +425,7 @@ def table(evaluated: list[Evaluated]) -> list[TableRow]:
             TableRow(
                 model, method, profile, len(members), cells, [m.value("squats") for m in members],
                 [m.learned_at for m in members] if history else None,
+                [m.unfinished_at for m in members if m.unfinished_at is not None],
             )
         )  # fmt: skip
 
@@ -434,4 +449,5 @@ def row_dict(row: TableRow) -> dict[str, Any]:
     out["steps_to_3_squats"] = None if math.isnan(learned.mean) else learned.mean
     out["steps_to_3_squats_ci95"] = None if math.isnan(learned.half_width) else learned.half_width
     out["runs_with_3_squats"] = None if row.learned_at is None else row.learned_runs
+    out["unfinished_runs"] = len(row.unfinished_at)
     return out

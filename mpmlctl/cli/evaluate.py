@@ -126,6 +126,22 @@ def _print_table(rows: list[TableRow], paper: bool, recorded: bool, dry_runs: li
         console.print("runs: their last recorded test pair (--rerun runs the greedy episodes again)")
     if dry_runs:
         console.print(_dry_note(dry_runs))
+    for note in _unfinished_notes(rows):
+        console.print(note)
+
+
+def _unfinished_notes(rows: list[TableRow]) -> list[str]:
+    """One line per row that shows runs without a final checkpoint: their numbers may still change."""
+    notes = []
+    for row in rows:
+        if row.unfinished_at:
+            low, high = min(row.unfinished_at), max(row.unfinished_at)
+            at = f"{low:,}" if low == high else f"{low:,} to {high:,}"
+            notes.append(
+                f"unfinished: {len(row.unfinished_at)} of {row.runs} runs of {row.profile}, shown at their newest"
+                f" checkpoint ({at} learning steps); resume them or let them finish"
+            )
+    return notes
 
 
 def _squats_of_runs(squats: list[float]) -> str:
@@ -226,6 +242,7 @@ def eval_command(
                         **row_dict(r),
                         "squats_per_run": r.squats_per_run,
                         "steps_to_3_squats_per_run": r.learned_at,
+                        "unfinished_at_steps": r.unfinished_at,
                         **({"paper": _paper_values(r) or None} if paper else {}),
                     }
                     for r in rows
@@ -256,8 +273,8 @@ def eval_command(
         writer = csv.DictWriter(sys.stdout, fieldnames=list(dicts[0]), lineterminator="\n")
         writer.writeheader()
         writer.writerows(dicts)
-        if dry_runs:
-            typer.echo(_dry_note(dry_runs), err=True)
+        for note in [_dry_note(dry_runs)] * bool(dry_runs) + _unfinished_notes(rows):
+            typer.echo(note, err=True)
     else:
         _print_table(rows, paper, bool(records), dry_runs)
         if per_run:

@@ -211,6 +211,38 @@ def test_paper_values_are_in_the_json(runner: CliRunner) -> None:
     assert thermal["paper"] is None  # the paper has no thermal row
 
 
+def test_an_unfinished_run_is_marked_with_the_steps_it_is_shown_at(
+    runner: CliRunner, fast_runs: Path, fast_profile: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A run that stopped (or is still training) is shown at its newest checkpoint, and the table says so."""
+    from mpmlctl.errors import HardwareError
+    from mpmlctl.runs import RunFolder
+    from mpmlctl.training import Trainer
+
+    real = Trainer.learning_episode
+
+    def stop_at_the_fifth_episode(self: Trainer) -> object:
+        if self.episodes == 4:
+            raise HardwareError("fall: torso pitch 1.2 rad beyond 1.0 rad; torque switched off")
+        return real(self)
+
+    with monkeypatch.context() as patch:
+        patch.setattr(Trainer, "learning_episode", stop_at_the_fifth_episode)
+        args = ["train", "-p", str(fast_profile), "--steps", "300", "--out", str(tmp_path / "runs")]
+        assert runner.invoke(app, args).exit_code == 1
+    (stopped,) = (tmp_path / "runs" / "fast").iterdir()
+    newest = RunFolder(stopped).latest_checkpoint()
+    assert newest is not None and 0 < newest.steps < 300
+
+    (row,) = eval_json(runner, str(tmp_path / "runs"), str(fast_runs))["rows"]
+    assert row["runs"] == 3 and row["unfinished_runs"] == 1 and row["unfinished_at_steps"] == [newest.steps]
+    text = " ".join(runner.invoke(app, ["eval", str(tmp_path / "runs"), str(fast_runs), "--jobs", "1"]).stdout.split())
+    assert f"unfinished: 1 of 3 runs of fast, shown at their newest checkpoint ({newest.steps:,} learning" in text
+    (done,) = eval_json(runner, str(fast_runs))["rows"]
+    assert done["unfinished_runs"] == 0
+    assert "unfinished" not in runner.invoke(app, ["eval", str(fast_runs), "--jobs", "1"]).stdout
+
+
 # -- the per-run view: each run's final squats and its steps to the first test pair with 3 squats ----------------
 
 
