@@ -46,3 +46,23 @@ def write_profile(tmp_path: Path) -> Callable[[str, str], Path]:
         return path
 
     return write
+
+
+@pytest.fixture
+def stop_learning_at(monkeypatch: pytest.MonkeyPatch) -> Callable[[int], None]:
+    """``stop_learning_at(n)``: training then stops when a run has made n learning episodes, as at a fall on
+    the robot (a HardwareError), keeping the run and its checkpoints. ``monkeypatch.undo()`` lifts it."""
+    from mpmlctl.errors import HardwareError
+    from mpmlctl.training import Trainer
+
+    real = Trainer.learning_episode
+
+    def stop_at(episode: int) -> None:
+        def learning_episode(self: Trainer) -> object:
+            if self.episodes == episode:
+                raise HardwareError("fall: torso pitch 1.2 rad beyond 1.0 rad; torque switched off")
+            return real(self)
+
+        monkeypatch.setattr(Trainer, "learning_episode", learning_episode)
+
+    return stop_at

@@ -208,21 +208,15 @@ def test_dry_run_is_refused_for_a_simulated_plant(runner: CliRunner, fast_profil
 
 
 def test_a_stop_mid_run_keeps_the_run_and_says_how_to_resume(
-    runner: CliRunner, fast_profile: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+    runner: CliRunner,
+    fast_profile: Path,
+    tmp_path: Path,
+    monkeypatch: pytest.MonkeyPatch,
+    stop_learning_at: Callable[[int], None],
 ) -> None:
     import json
 
-    from mpmlctl.errors import HardwareError
-    from mpmlctl.training import Trainer
-
-    real = Trainer.learning_episode
-
-    def stop_after_the_first_checkpoint(self: Trainer) -> object:
-        if self.episodes == 4:
-            raise HardwareError("fall: torso pitch 1.2 rad beyond 1.0 rad; torque switched off")
-        return real(self)
-
-    monkeypatch.setattr(Trainer, "learning_episode", stop_after_the_first_checkpoint)
+    stop_learning_at(4)  # after the first checkpoint
     result = runner.invoke(
         app, ["train", "--profile", str(fast_profile), "--steps", str(STEPS), "--out", str(tmp_path)]
     )
@@ -230,7 +224,7 @@ def test_a_stop_mid_run_keeps_the_run_and_says_how_to_resume(
     (run,) = (tmp_path / fast_profile.stem).iterdir()
     assert f"the run is kept, resume with: mpmlctl train --resume {run}" in result.stderr
     assert json.loads((run / "run.json").read_text())["status"] == "stopped"
-    monkeypatch.setattr(Trainer, "learning_episode", real)
+    monkeypatch.undo()
     assert runner.invoke(app, ["train", "--resume", str(run)]).exit_code == 0
 
 

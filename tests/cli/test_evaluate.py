@@ -212,24 +212,14 @@ def test_paper_values_are_in_the_json(runner: CliRunner) -> None:
 
 
 def test_an_unfinished_run_is_marked_with_the_steps_it_is_shown_at(
-    runner: CliRunner, fast_runs: Path, fast_profile: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+    runner: CliRunner, fast_runs: Path, fast_profile: Path, tmp_path: Path, stop_learning_at: Callable[[int], None]
 ) -> None:
     """A run that stopped (or is still training) is shown at its newest checkpoint, and the table says so."""
-    from mpmlctl.errors import HardwareError
     from mpmlctl.runs import RunFolder
-    from mpmlctl.training import Trainer
 
-    real = Trainer.learning_episode
-
-    def stop_at_the_fifth_episode(self: Trainer) -> object:
-        if self.episodes == 4:
-            raise HardwareError("fall: torso pitch 1.2 rad beyond 1.0 rad; torque switched off")
-        return real(self)
-
-    with monkeypatch.context() as patch:
-        patch.setattr(Trainer, "learning_episode", stop_at_the_fifth_episode)
-        args = ["train", "-p", str(fast_profile), "--steps", "300", "--out", str(tmp_path / "runs")]
-        assert runner.invoke(app, args).exit_code == 1
+    stop_learning_at(4)
+    args = ["train", "-p", str(fast_profile), "--steps", "300", "--out", str(tmp_path / "runs")]
+    assert runner.invoke(app, args).exit_code == 1
     (stopped,) = (tmp_path / "runs" / "fast").iterdir()
     newest = RunFolder(stopped).latest_checkpoint()
     assert newest is not None and 0 < newest.steps < 300
