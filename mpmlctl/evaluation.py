@@ -242,28 +242,25 @@ def restore_controller(loop: Loop, state: State | None) -> None:
         loop.controller.restore(state)
 
 
-def last_checkpoint(path: Path) -> Checkpoint:
-    """A run's final checkpoint, else its newest one (verified), holding at least one test pair."""
-    ckpt = load_checkpoint(path / "final") if is_finished(path) else RunFolder(path).latest_checkpoint()
+def last_checkpoint(path: Path) -> tuple[Checkpoint, int | None]:
+    """A run's final checkpoint, else its newest one (verified), holding at least one test pair; and, for
+    the newest one, its learning steps (``Evaluated.unfinished_at``). Training writes ``final`` last."""
+    finished = (path / "final").is_dir()
+    ckpt = load_checkpoint(path / "final") if finished else RunFolder(path).latest_checkpoint()
     if ckpt is None or not ckpt.metrics:
         raise RunError(f"run '{path}' has no completed test episode yet; train it longer (or resume it) first")
-    return ckpt
-
-
-def is_finished(path: Path) -> bool:
-    """The run trained all its steps: training writes ``final`` last."""
-    return (path / "final").is_dir()
+    return ckpt, None if finished else ckpt.steps
 
 
 def resolve(spec: Spec) -> Source:
     if spec.kind == "run":
         path = Path(spec.target)
-        ckpt = last_checkpoint(path)
+        ckpt, unfinished_at = last_checkpoint(path)
         learner = {k[len(LEARNER_PREFIX) :]: v for k, v in ckpt.arrays.items() if k.startswith(LEARNER_PREFIX)}
         controller = {k[len(CONTROLLER_PREFIX) :]: v for k, v in ckpt.arrays.items() if k.startswith(CONTROLLER_PREFIX)}
         return Source(
             spec.target, RunFolder(path).profile(), learner_state=learner, controller_state=controller,
-            metrics=ckpt.metrics, unfinished_at=None if is_finished(path) else ckpt.steps,
+            metrics=ckpt.metrics, unfinished_at=unfinished_at,
         )  # fmt: skip
     if spec.kind == "policy":
         policy = read_policy(Path(spec.target))
@@ -274,7 +271,7 @@ def resolve(spec: Spec) -> Source:
 
 def recorded(path: Path) -> Evaluated:
     """A run's last greedy test pair as its checkpoint records it; no plant, controller or learner is built."""
-    ckpt = last_checkpoint(path)
+    ckpt, unfinished_at = last_checkpoint(path)
     pair = ckpt.metrics[-2:]
     try:
         if [row["pose"] for row in pair] != list(POSE_NAMES):
@@ -285,7 +282,7 @@ def recorded(path: Path) -> Evaluated:
     profile = RunFolder(path).profile()
     return Evaluated(
         str(path), profile.name, model_label(profile), method_label(profile), episodes, recorded=True,
-        history=True, learned_at=steps_to_learn(ckpt.metrics), unfinished_at=None if is_finished(path) else ckpt.steps,
+        history=True, learned_at=steps_to_learn(ckpt.metrics), unfinished_at=unfinished_at,
     )  # fmt: skip
 
 
@@ -316,10 +313,12 @@ def evaluate(spec: Spec, episodes: int = 1, save_dir: str | None = None) -> Eval
     if save_dir is not None:
         save_trajectories(Path(save_dir), source.label, results)
     tests = [TestEpisode.from_result(r) for r in results]
-    evaluated = Evaluated(source.label, profile.name, model_label(profile), method_label(profile), tests)
+    evaluated = Evaluated(
+        source.label, profile.name, model_label(profile), method_label(profile), tests,
+        unfinished_at=source.unfinished_at,
+    )  # fmt: skip
     if source.metrics is not None:
         evaluated.history, evaluated.learned_at = True, steps_to_learn(source.metrics)
-    evaluated.unfinished_at = source.unfinished_at
     return evaluated
 
 

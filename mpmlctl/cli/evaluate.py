@@ -124,15 +124,14 @@ def _print_table(rows: list[TableRow], paper: bool, recorded: bool, dry_runs: li
         console.print("± is the half width of the 95% confidence interval over runs (t-distribution)")
     if recorded:
         console.print("runs: their last recorded test pair (--rerun runs the greedy episodes again)")
-    if dry_runs:
-        console.print(_dry_note(dry_runs))
-    for note in _unfinished_notes(rows):
+    for note in _notes(rows, dry_runs):
         console.print(note)
 
 
-def _unfinished_notes(rows: list[TableRow]) -> list[str]:
-    """One line per row that shows runs without a final checkpoint: their numbers may still change."""
-    notes = []
+def _notes(rows: list[TableRow], dry_runs: list[str]) -> list[str]:
+    """What the rows leave out (dry runs) and, a line per row, runs without a final checkpoint: their
+    numbers may still change."""
+    notes = [_dry_note(dry_runs)] if dry_runs else []
     for row in rows:
         if row.unfinished_at:
             low, high = min(row.unfinished_at), max(row.unfinished_at)
@@ -273,7 +272,7 @@ def eval_command(
         writer = csv.DictWriter(sys.stdout, fieldnames=list(dicts[0]), lineterminator="\n")
         writer.writeheader()
         writer.writerows(dicts)
-        for note in [_dry_note(dry_runs)] * bool(dry_runs) + _unfinished_notes(rows):
+        for note in _notes(rows, dry_runs):
             typer.echo(note, err=True)
     else:
         _print_table(rows, paper, bool(records), dry_runs)
