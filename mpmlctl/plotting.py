@@ -61,6 +61,8 @@ class PlotRun:
     path: Path
     profile: Profile
     hardware: bool
+    unfinished_at: int | None = None
+    """For a run without a final checkpoint: the learning steps of its last recorded test."""
 
     @property
     def name(self) -> str:
@@ -76,8 +78,16 @@ def read_runs(paths: list[Path]) -> tuple[list[PlotRun], list[Path]]:
         if is_dry_run(folder, profile):
             dry.append(path)
         else:
-            runs.append(PlotRun(path, profile, is_hardware(profile)))
+            runs.append(PlotRun(path, profile, is_hardware(profile), _unfinished_at(path)))
     return runs, dry
+
+
+def _unfinished_at(path: Path) -> int | None:
+    if (path / "final").is_dir():
+        return None
+    metrics = path / "metrics.csv"
+    rows = read_csv(metrics) if metrics.is_file() else []
+    return int(rows[-1]["step"]) if rows else 0
 
 
 def _greedy(

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import typer
 
@@ -11,6 +12,9 @@ from mpmlctl.cli.evaluate import writable_folder
 from mpmlctl.errors import ConfigError, RunError
 from mpmlctl.evaluation import is_hardware, runs_under
 from mpmlctl.profiles import load_profile
+
+if TYPE_CHECKING:
+    from mpmlctl import plotting
 
 
 @app.command("plot")
@@ -41,6 +45,8 @@ def plot_command(
     chosen, dry = plotting.read_runs(found)
     if dry:
         console.print(f"left out {len(dry)} dry run(s), which have no results: {', '.join(map(str, dry))}")
+    for note in _unfinished_notes(chosen):
+        console.print(note)
     hardware = [str(r.path) for r in chosen if r.hardware]
     if hardware:
         console.print(f"hardware runs appear in the learning curves only (never re-run): {', '.join(hardware)}")
@@ -57,3 +63,18 @@ def plot_command(
         console.print("sample_efficiency.png: not drawn, no run has a test pair yet")
     else:
         console.print(f"wrote {plotting.save_figure(fig, out / 'sample_efficiency.png')}")
+
+
+def _unfinished_notes(runs: list[plotting.PlotRun]) -> list[str]:
+    """A line per profile with runs that have no final checkpoint: a profile's curves end with its
+    shortest run, and its root height and knee control come from the newest checkpoint."""
+    notes = []
+    for name in sorted({r.name for r in runs}):
+        members = [r for r in runs if r.name == name]
+        steps = [r.unfinished_at for r in members if r.unfinished_at is not None]
+        if steps:
+            notes.append(
+                f"unfinished: {len(steps)} of {len(members)} runs of {name}, drawn at their newest test"
+                f" ({min(steps):,} learning steps), where the profile's curves end; resume them or let them finish"
+            )
+    return notes

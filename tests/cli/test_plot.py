@@ -63,3 +63,24 @@ def test_hardware_next_to_simulated_runs(
 def test_a_hardware_reference_is_refused(refused: Refused, fast_runs: Path, tmp_path: Path) -> None:
     refused(["plot", str(fast_runs), "-r", "real-leo", "-o", str(tmp_path / "figs")], "--reference real-leo", "robot")
     assert not (tmp_path / "figs").exists()
+
+
+def test_unfinished_runs_are_named_with_where_their_curves_end(
+    runner: CliRunner, fast_runs: Path, fast_profile: Path, tmp_path: Path, stop_learning_at: Callable[[int], None]
+) -> None:
+    """Beside finished runs, a stopped one ends the profile's learning curves at its last test: plot says so."""
+    from mpmlctl.runs import read_csv
+
+    stop_learning_at(4)
+    args = ["train", "-p", str(fast_profile), "--steps", "300", "--out", str(tmp_path / "runs")]
+    assert runner.invoke(app, args).exit_code == 1
+    (stopped,) = (tmp_path / "runs" / "fast").iterdir()
+    last_test = int(read_csv(stopped / "metrics.csv")[-1]["step"])
+    assert 0 < last_test < 300
+
+    result = runner.invoke(app, ["plot", str(tmp_path / "runs"), str(fast_runs), "-o", str(tmp_path / "figs")])
+    assert result.exit_code == 0, result.output
+    flat = " ".join(result.stdout.split())
+    assert f"unfinished: 1 of 3 runs of fast, drawn at their newest test ({last_test:,} learning steps)" in flat
+    done = runner.invoke(app, ["plot", str(fast_runs), "-o", str(tmp_path / "figs")])
+    assert done.exit_code == 0 and "unfinished:" not in done.stdout
