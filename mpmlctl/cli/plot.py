@@ -74,7 +74,7 @@ def _unfinished_notes(runs: list[plotting.PlotRun]) -> list[str]:
         steps = [r.unfinished_at for r in members if r.unfinished_at is not None]
         if steps:
             notes.append(
-                f"unfinished: {len(steps)} of {len(members)} runs of {name}, drawn at their newest test"
-                f" ({min(steps):,} learning steps), where the profile's curves end; resume them or let them finish"
+                f"unfinished: {len(steps)} of {len(members)} runs of {name}, the profile's curves end at their"
+                f" newest test ({min(steps):,} learning steps); resume them or let them finish"
             )
     return notes

@@ -81,6 +81,9 @@ def test_unfinished_runs_are_named_with_where_their_curves_end(
     result = runner.invoke(app, ["plot", str(tmp_path / "runs"), str(fast_runs), "-o", str(tmp_path / "figs")])
     assert result.exit_code == 0, result.output
     flat = " ".join(result.stdout.split())
-    assert f"unfinished: 1 of 3 runs of fast, drawn at their newest test ({last_test:,} learning steps)" in flat
+    assert (
+        f"unfinished: 1 of 3 runs of fast, the profile's curves end at their newest test ({last_test:,} learning steps)"
+        in flat
+    )
     done = runner.invoke(app, ["plot", str(fast_runs), "-o", str(tmp_path / "figs")])
     assert done.exit_code == 0 and "unfinished:" not in done.stdout
