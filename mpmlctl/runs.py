@@ -208,8 +208,11 @@ def read_prefix(path: Path, record: dict[str, Any], where: str) -> list[dict[str
 
 
 def read_csv(path: Path) -> list[dict[str, str]]:
+    """The file's complete rows: a last line without its line end is a row still being appended, or
+    one whose append a kill cut short (a resume rewrites it), and is left out."""
     with path.open(newline="", encoding="utf-8") as handle:
-        return list(csv.DictReader(handle))
+        text = handle.read()
+    return list(csv.DictReader(io.StringIO(text[: text.rfind("\n") + 1], newline="")))
 
 
 def arrays_to_npz(arrays: State) -> bytes:

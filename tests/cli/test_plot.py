@@ -68,7 +68,8 @@ def test_a_hardware_reference_is_refused(refused: Refused, fast_runs: Path, tmp_
 def test_unfinished_runs_are_named_with_where_their_curves_end(
     runner: CliRunner, fast_runs: Path, fast_profile: Path, tmp_path: Path, stop_learning_at: Callable[[int], None]
 ) -> None:
-    """Beside finished runs, a stopped one ends the profile's learning curves at its last test: plot says so."""
+    """Beside finished runs, a stopped one ends the profile's learning curves at its last test: plot says so,
+    and a row cut short is not a test."""
     from mpmlctl.runs import read_csv
 
     stop_learning_at(4)
@@ -77,6 +78,8 @@ def test_unfinished_runs_are_named_with_where_their_curves_end(
     (stopped,) = (tmp_path / "runs" / "fast").iterdir()
     last_test = int(read_csv(stopped / "metrics.csv")[-1]["step"])
     assert 0 < last_test < 300
+    with (stopped / "metrics.csv").open("a") as metrics:
+        metrics.write("9")  # a row whose append a kill cut short: not a test at step 9
 
     result = runner.invoke(app, ["plot", str(tmp_path / "runs"), str(fast_runs), "-o", str(tmp_path / "figs")])
     assert result.exit_code == 0, result.output
