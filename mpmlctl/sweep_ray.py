@@ -54,7 +54,8 @@ def import_ray() -> Any:
 
 
 def folder_files(root: Path, folder: Path) -> Files:
-    return {str(p.relative_to(root)): p.read_bytes() for p in folder.rglob("*") if p.is_file()}
+    """What a worker gets of the driver's copy of a run: not the staged writes a killed driver left."""
+    return {str(p.relative_to(root)): p.read_bytes() for p in visible_files(folder)}
 
 
 def _unit(rel: Path) -> str:

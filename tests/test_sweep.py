@@ -615,3 +615,15 @@ def test_the_display_counts_at_most_once_a_period(tmp_path: Path, base: Path) ->
     (final / "meta.json").write_text(json.dumps({"steps": 20}))
     fast(sweep.cells, set())
     assert (shown[-1].done, shown[-1].running) == (1, 1)
+
+
+def test_a_ray_worker_gets_no_staged_write_of_the_drivers_copy(tmp_path: Path) -> None:
+    from mpmlctl.sweep_ray import folder_files
+
+    run = tmp_path / "runs" / "p" / "s0"
+    (run / "checkpoints" / "000000500").mkdir(parents=True)
+    (run / "checkpoints" / "000000500" / "meta.json").write_text("{}")
+    (run / "checkpoints" / ".000001000.staging").mkdir()  # the driver was killed while it wrote these
+    (run / "checkpoints" / ".000001000.staging" / "meta.json").write_text("{")
+    (run / ".metrics.csv.tmp").write_text("step")
+    assert list(folder_files(tmp_path, run)) == ["runs/p/s0/checkpoints/000000500/meta.json"]
