@@ -192,16 +192,34 @@ def is_dry_run(run: RunFolder, profile: Profile) -> bool:
     return run.info().get("dry_run") is True or getattr(profile.plant.config, "dry_run", False) is True
 
 
-def without_dry_runs(specs: list[Spec]) -> tuple[list[Spec], list[str]]:
-    """The specs to tabulate, and the dry runs left out (by path)."""
-    kept, dry = [], []
+LeftOut = dict[str, list[str]]
+"""Runs with nothing to show, by path, under why: ``dry`` and ``untested`` (see ``why_no_results``)."""
+
+
+def why_no_results(run: RunFolder, profile: Profile) -> str | None:
+    """``dry``: a dry run, torque stayed off; ``untested``: training has not reached its first test
+    episode yet (a sweep's cell that just started); None: the run has results. A damaged newest
+    checkpoint is an error here, as in ``last_checkpoint``."""
+    if is_dry_run(run, profile):
+        return "dry"
+    if (run.path / "final").is_dir():
+        return None
+    newest = run.latest_checkpoint()
+    return "untested" if newest is None or not newest.metrics else None
+
+
+def with_results(specs: list[Spec]) -> tuple[list[Spec], LeftOut]:
+    """The specs to tabulate, and the runs left out."""
+    kept: list[Spec] = []
+    left: LeftOut = {"dry": [], "untested": []}
     for spec in specs:
         run = RunFolder(Path(spec.target))
-        if spec.kind == "run" and is_dry_run(run, run.profile()):
-            dry.append(spec.target)
-        else:
+        why = why_no_results(run, run.profile()) if spec.kind == "run" else None
+        if why is None:
             kept.append(spec)
-    return kept, dry
+        else:
+            left[why].append(spec.target)
+    return kept, left
 
 
 def guard_hardware(spec: Spec, profile: Profile) -> None:

@@ -31,7 +31,16 @@ from matplotlib.figure import Figure
 
 from mpmlctl.episode import TRAJECTORY_COLUMNS, EpisodeResult
 from mpmlctl.errors import RunError
-from mpmlctl.evaluation import Spec, ci95_half_width, is_dry_run, is_hardware, model_label, resolve, restore_controller
+from mpmlctl.evaluation import (
+    LeftOut,
+    Spec,
+    ci95_half_width,
+    is_hardware,
+    model_label,
+    resolve,
+    restore_controller,
+    why_no_results,
+)
 from mpmlctl.leo import params
 from mpmlctl.leo.friction import NoFriction
 from mpmlctl.profiles import PluginSection, Profile
@@ -69,17 +78,19 @@ class PlotRun:
         return self.profile.name
 
 
-def read_runs(paths: list[Path]) -> tuple[list[PlotRun], list[Path]]:
-    """The runs to draw, and the dry runs left out (they have no results)."""
-    runs, dry = [], []
+def read_runs(paths: list[Path]) -> tuple[list[PlotRun], LeftOut]:
+    """The runs to draw, and those left out: dry runs and runs not tested yet have no results."""
+    runs: list[PlotRun] = []
+    left: LeftOut = {"dry": [], "untested": []}
     for path in paths:
         folder = RunFolder(path)
         profile = folder.profile()
-        if is_dry_run(folder, profile):
-            dry.append(path)
-        else:
+        why = why_no_results(folder, profile)
+        if why is None:
             runs.append(PlotRun(path, profile, is_hardware(profile), _unfinished_at(path)))
-    return runs, dry
+        else:
+            left[why].append(str(path))
+    return runs, left
 
 
 def _unfinished_at(path: Path) -> int | None:

@@ -40,8 +40,8 @@ def runs(tmp_path_factory: pytest.TempPathFactory, fast_learner_toml: str) -> li
         args = ["train", "-p", str(root / f"{name}.toml"), "--steps", "300", "--out", str(root / "runs")]
         result = CliRunner().invoke(app, args)
         assert result.exit_code == 0, result.output
-    chosen, dry = plotting.read_runs(runs_under(root / "runs"))
-    assert dry == [] and sorted(r.name for r in chosen) == ["bullet", "fast", "single"]
+    chosen, left = plotting.read_runs(runs_under(root / "runs"))
+    assert left == {"dry": [], "untested": []} and sorted(r.name for r in chosen) == ["bullet", "fast", "single"]
     return chosen
 
 

@@ -16,6 +16,7 @@ from mpmlctl.cli.app import JSON_OPTION, SET_OPTION, app, command, console, prin
 from mpmlctl.errors import ConfigError, RunError
 from mpmlctl.evaluation import (
     COLUMNS,
+    LeftOut,
     Spec,
     TableRow,
     evaluate_all,
@@ -24,7 +25,7 @@ from mpmlctl.evaluation import (
     runs_under,
     spec_for_path,
     table,
-    without_dry_runs,
+    with_results,
 )
 from mpmlctl.paper import TABLE_I
 from mpmlctl.policy_file import write_policy
@@ -98,7 +99,7 @@ def _paper_values(row: TableRow) -> dict[str, float | None]:
     return {key: getattr(ref, field) for key, field in PAPER_KEYS.items()} if ref else {}
 
 
-def _print_table(rows: list[TableRow], paper: bool, recorded: bool, dry_runs: list[str]) -> None:
+def _print_table(rows: list[TableRow], paper: bool, recorded: bool, left: LeftOut) -> None:
     t = Table(
         title="Table I: greedy test episodes" + (" (paper's values in brackets)" if paper else ""),
         caption="L^u, E^u: cost and mismatch from the sitting start until the upper setpoint;"
@@ -124,14 +125,14 @@ def _print_table(rows: list[TableRow], paper: bool, recorded: bool, dry_runs: li
         console.print("± is the half width of the 95% confidence interval over runs (t-distribution)")
     if recorded:
         console.print("runs: their last recorded test pair (--rerun runs the greedy episodes again)")
-    for note in _notes(rows, dry_runs):
+    for note in _notes(rows, left):
         console.print(note)
 
 
-def _notes(rows: list[TableRow], dry_runs: list[str]) -> list[str]:
-    """What the rows leave out (dry runs) and, a line per row, runs without a final checkpoint: their
-    numbers may still change."""
-    notes = [_dry_note(dry_runs)] if dry_runs else []
+def _notes(rows: list[TableRow], left: LeftOut) -> list[str]:
+    """What the rows leave out (dry runs, runs not tested yet) and, a line per row, runs without a final
+    checkpoint: their numbers may still change."""
+    notes = left_out_notes(left)
     for row in rows:
         if row.unfinished_at:
             low, high = min(row.unfinished_at), max(row.unfinished_at)
@@ -182,8 +183,13 @@ def _print_per_run(rows: list[TableRow]) -> None:
     )
 
 
-def _dry_note(dry_runs: list[str]) -> str:
-    return f"left out {len(dry_runs)} dry run(s), which have no results: {', '.join(dry_runs)}"
+def left_out_notes(left: LeftOut) -> list[str]:
+    """A line for each kind of run left out, naming them (``evaluation.why_no_results``)."""
+    why = {
+        "dry": "dry run(s), which have no results",
+        "untested": "run(s) with no test episode yet (train them longer, or resume them)",
+    }
+    return [f"left out {len(paths)} {why[kind]}: {', '.join(paths)}" for kind, paths in left.items() if paths]
 
 
 @app.command("eval")
@@ -216,9 +222,9 @@ def eval_command(
     if json_out and csv_out:
         raise ConfigError("choose one of --json and --csv")
     rerun = rerun or rerun_hardware
-    specs, dry_runs = without_dry_runs(_specs(list(targets or []), profiles, overrides, rerun, rerun_hardware))
+    specs, left = with_results(_specs(list(targets or []), profiles, overrides, rerun, rerun_hardware))
     if not specs:
-        raise RunError(f"nothing to evaluate: {_dry_note(dry_runs)}")
+        raise RunError(f"nothing to evaluate: {'; '.join(left_out_notes(left))}")
     records = [s.target for s in specs if s.kind == "run" and not s.rerun]
     if records and save_trajectories is not None:
         raise ConfigError(
@@ -264,7 +270,8 @@ def eval_command(
                     for e in results
                     for ep in e.episodes
                 ],
-                "skipped_dry_runs": dry_runs,
+                "skipped_dry_runs": left["dry"],
+                "skipped_untested_runs": left["untested"],
             }
         )
     elif csv_out:
@@ -272,10 +279,10 @@ def eval_command(
         writer = csv.DictWriter(sys.stdout, fieldnames=list(dicts[0]), lineterminator="\n")
         writer.writeheader()
         writer.writerows(dicts)
-        for note in _notes(rows, dry_runs):
+        for note in _notes(rows, left):
             typer.echo(note, err=True)
     else:
-        _print_table(rows, paper, bool(records), dry_runs)
+        _print_table(rows, paper, bool(records), left)
         if per_run:
             _print_per_run(rows)
 

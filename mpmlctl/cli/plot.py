@@ -8,7 +8,7 @@ from typing import TYPE_CHECKING
 import typer
 
 from mpmlctl.cli.app import app, command, console
-from mpmlctl.cli.evaluate import writable_folder
+from mpmlctl.cli.evaluate import left_out_notes, writable_folder
 from mpmlctl.errors import ConfigError, RunError
 from mpmlctl.evaluation import is_hardware, runs_under
 from mpmlctl.profiles import load_profile
@@ -42,9 +42,11 @@ def plot_command(
     if not found:
         raise RunError(f"no run folders under {', '.join(map(str, runs))}; give folders made by 'mpmlctl train'")
     writable_folder(out, "-o")
-    chosen, dry = plotting.read_runs(found)
-    if dry:
-        console.print(f"left out {len(dry)} dry run(s), which have no results: {', '.join(map(str, dry))}")
+    chosen, left = plotting.read_runs(found)
+    if not chosen:
+        raise RunError(f"nothing to draw: {'; '.join(left_out_notes(left))}")
+    for note in left_out_notes(left):
+        console.print(note)
     for note in _unfinished_notes(chosen):
         console.print(note)
     hardware = [str(r.path) for r in chosen if r.hardware]

@@ -82,6 +82,18 @@ def fast_runs(tmp_path_factory: pytest.TempPathFactory, fast_learner_toml: str) 
 
 
 @pytest.fixture
+def untested_run(runner: CliRunner, tmp_path: Path, stop_learning_at: Callable[[int], None]) -> Path:
+    """A run stopped after checkpoints but before its first test episode, as a sweep's cell just started."""
+    stop_learning_at(3)
+    args = ["train", "-p", "ideal-mpml", "--steps", "3000", "--out", str(tmp_path / "untested")]
+    overrides = ["--set", "training.test_every_episodes=5", "--set", "training.checkpoint_every_episodes=1"]
+    assert runner.invoke(app, [*args, *overrides]).exit_code == 1
+    (run,) = (tmp_path / "untested" / "ideal-mpml").iterdir()
+    assert list((run / "checkpoints").iterdir()) and not (run / "final").exists()
+    return run
+
+
+@pytest.fixture
 def refused(runner: CliRunner) -> Refused:
     """Run a command that must fail with one line on stderr holding every fragment, exit 2; returns the line."""
 

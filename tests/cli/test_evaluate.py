@@ -169,6 +169,17 @@ def test_dry_runs_are_left_out_with_a_note(
     refused(["eval", str(tmp_path)], "nothing to evaluate", "2 dry run(s)")
 
 
+def test_runs_not_tested_yet_are_left_out_with_a_note(
+    runner: CliRunner, refused: Refused, fast_runs: Path, untested_run: Path
+) -> None:
+    """A sweep's cell that has checkpoints but no test episode yet has nothing to show; the others are shown."""
+    data = eval_json(runner, str(fast_runs), str(untested_run.parent))
+    assert [r["profile"] for r in data["rows"]] == ["fast"] and data["skipped_untested_runs"] == [str(untested_run)]
+    text = " ".join(runner.invoke(app, ["eval", str(fast_runs), str(untested_run.parent)]).stdout.split())
+    assert f"left out 1 run(s) with no test episode yet (train them longer, or resume them): {untested_run}" in text
+    refused(["eval", str(untested_run.parent)], "nothing to evaluate", "no test episode yet", str(untested_run))
+
+
 def test_trajectories_and_more_episodes_need_rerun(
     runner: CliRunner, refused: Refused, fast_runs: Path, tmp_path: Path
 ) -> None:

@@ -90,3 +90,13 @@ def test_unfinished_runs_are_named_with_where_their_curves_end(
     )
     done = runner.invoke(app, ["plot", str(fast_runs), "-o", str(tmp_path / "figs")])
     assert done.exit_code == 0 and "unfinished:" not in done.stdout
+
+
+def test_runs_not_tested_yet_are_left_out_with_a_note(
+    runner: CliRunner, refused: Refused, fast_runs: Path, untested_run: Path, tmp_path: Path
+) -> None:
+    refused(["plot", str(untested_run.parent), "-o", str(tmp_path / "figs")], "nothing to draw", "no test episode yet")
+    result = runner.invoke(app, ["plot", str(fast_runs), str(untested_run.parent), "-o", str(tmp_path / "figs")])
+    assert result.exit_code == 0, result.output
+    flat = " ".join(result.stdout.split())
+    assert f"left out 1 run(s) with no test episode yet (train them longer, or resume them): {untested_run}" in flat
