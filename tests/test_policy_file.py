@@ -158,7 +158,7 @@ def test_run_without_a_test_episode(
         import shutil
 
         shutil.rmtree(folder)
-    refused(runner, run, "no completed test episode")
+    refused(runner, run, "no test episode yet", "train them longer, or resume them")
 
 
 def test_neither_run_nor_policy(tmp_path: Path, runner: CliRunner) -> None:
@@ -240,3 +240,23 @@ def test_export_builds_no_plant(
     result = runner.invoke(app, ["export", str(trained[0]), "-o", str(tmp_path / "x.policy")])
     assert result.exit_code == 0, result.output
     assert (tmp_path / "x.policy").read_bytes() == trained[1].read_bytes()
+
+
+def test_export_of_an_unfinished_run_says_so(trained: tuple[Path, Path], tmp_path: Path, runner: CliRunner) -> None:
+    """A run still training (or stopped) exports its newest checkpoint, and the user is told which."""
+    import shutil
+
+    from mpmlctl.runs import RunFolder
+
+    run = tmp_path / trained[0].name
+    shutil.copytree(trained[0], run)
+    shutil.rmtree(run / "final")  # and its last numbered checkpoint: as if killed before the end
+    shutil.rmtree(RunFolder(run).checkpoint_folders()[0])
+    newest = RunFolder(run).latest_checkpoint()
+    assert newest is not None and newest.steps < 900
+    result = runner.invoke(app, ["export", str(run), "-o", str(tmp_path / "x.policy")])
+    assert result.exit_code == 0, result.output
+    flat = " ".join(result.stdout.split())
+    assert f"the run has not finished: this is its newest checkpoint, at {newest.steps:,} learning steps" in flat
+    done = runner.invoke(app, ["export", str(trained[0]), "-o", str(tmp_path / "y.policy")])
+    assert "not finished" not in done.stdout

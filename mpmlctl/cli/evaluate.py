@@ -317,3 +317,8 @@ def export_command(
     except OSError as exc:
         raise RunError(f"-o '{output}': cannot write the policy file ({exc.strerror}); choose another -o") from None
     console.print(f"wrote {output} ({size / 1e6:.2f} MB)")
+    if source.unfinished_at is not None:
+        console.print(
+            f"the run has not finished: this is its newest checkpoint, at {source.unfinished_at:,} learning steps;"
+            " export it again once it has"
+        )
