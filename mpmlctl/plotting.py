@@ -17,6 +17,7 @@ A hardware run is never re-run: it has learning curves only, without a nominal l
 
 from __future__ import annotations
 
+import io
 from collections import defaultdict
 from dataclasses import dataclass
 from pathlib import Path
@@ -29,6 +30,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 from matplotlib.figure import Figure
 
+from mpmlctl import atomic
 from mpmlctl.episode import TRAJECTORY_COLUMNS, EpisodeResult
 from mpmlctl.errors import RunError
 from mpmlctl.evaluation import (
@@ -345,7 +347,17 @@ def count_axis(ax: Any) -> None:
 
 
 def save_figure(fig: Any, path: Path) -> Path:
+    """Write a PNG whole or not at all: an interrupt or a full disk leaves the figure that was there."""
     path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    buffer = io.BytesIO()
+    try:
+        fig.savefig(buffer, format="png", dpi=120)
+    finally:
+        plt.close(fig)
+    try:
+        atomic.write_bytes(path, buffer.getvalue())
+    except OSError as exc:
+        raise RunError(
+            f"cannot write the figure '{path}' ({exc.strerror}); free some space or choose another folder"
+        ) from None
     return path

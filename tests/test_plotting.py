@@ -195,3 +195,36 @@ def test_runs_that_test_at_different_steps_are_drawn_over_their_common_span(
     assert np.array_equal(np.asarray(curve.get_xdata()), expected_steps)
     assert np.allclose(curve.get_ydata(), np.mean(np.reshape(latest, (-1, 2)), axis=1))
     plt.close(fig)
+
+
+def test_an_interrupted_save_leaves_the_figure_that_was_there(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    before = tmp_path / "safety.png"
+    fig, ax = plt.subplots()
+    ax.plot([0, 1])
+    plotting.save_figure(fig, before)
+    good = before.read_bytes()
+    assert good.startswith(b"\x89PNG")
+
+    def interrupted(self: Figure, target: Any, **kwargs: Any) -> None:
+        with open(target, "wb") if isinstance(target, (str, Path)) else target as handle:
+            handle.write(good[:100])  # the first bytes of a PNG, then Ctrl-C
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(Figure, "savefig", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        plotting.save_figure(plt.figure(), before)
+    assert before.read_bytes() == good and sorted(p.name for p in tmp_path.iterdir()) == ["safety.png"]
+
+
+def test_a_figure_that_cannot_be_written_is_one_clear_error(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    import errno
+
+    from mpmlctl import atomic
+    from mpmlctl.errors import RunError
+
+    def full(path: Path, data: bytes) -> None:
+        raise OSError(errno.ENOSPC, "No space left on device", str(path))
+
+    monkeypatch.setattr(atomic, "write_bytes", full)
+    with pytest.raises(RunError, match=r"cannot write the figure .*No space left on device.*free some space"):
+        plotting.save_figure(plt.figure(), tmp_path / "f.png")
