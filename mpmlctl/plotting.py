@@ -41,7 +41,7 @@ from mpmlctl.evaluation import (
     model_label,
     resolve,
     restore_controller,
-    why_no_results,
+    with_results,
 )
 from mpmlctl.leo import params
 from mpmlctl.leo.friction import NoFriction
@@ -82,16 +82,12 @@ class PlotRun:
 
 def read_runs(paths: list[Path]) -> tuple[list[PlotRun], LeftOut]:
     """The runs to draw, and those left out: dry runs and runs not tested yet have no results."""
-    runs: list[PlotRun] = []
-    left: LeftOut = {"dry": [], "untested": []}
-    for path in paths:
-        folder = RunFolder(path)
-        profile = folder.profile()
-        why = why_no_results(folder, profile)
-        if why is None:
-            runs.append(PlotRun(path, profile, is_hardware(profile), _unfinished_at(path)))
-        else:
-            left[why].append(str(path))
+    kept, left = with_results([Spec("run", str(path)) for path in paths])
+    runs = []
+    for spec in kept:
+        path = Path(spec.target)
+        profile = RunFolder(path).profile()
+        runs.append(PlotRun(path, profile, is_hardware(profile), _unfinished_at(path)))
     return runs, left
 
 
