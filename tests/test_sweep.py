@@ -140,6 +140,19 @@ def test_summary_table_and_figure(local_sweep: Path, runner: CliRunner) -> None:
     assert (local_sweep / "safety.png").stat().st_size > 10_000
 
 
+def test_a_summary_of_a_sweep_with_no_cell_done_shows_no_numbers(
+    local_sweep: Path, tmp_path: Path, runner: CliRunner
+) -> None:
+    running = tmp_path / "running"
+    shutil.copytree(local_sweep, running)
+    for final in running.glob("runs/*/*/final"):
+        shutil.rmtree(final)  # as while every cell still trains
+    result = runner.invoke(app, ["sweep", "--summary", str(running)])
+    assert result.exit_code == 0, result.output
+    rows = [line for line in result.stdout.splitlines() if "sigma" in line and "│" in line and "grid point" not in line]
+    assert rows and all("nan" not in row and row.rstrip("│ ").endswith("-") for row in rows), result.stdout
+
+
 def test_one_summary_over_several_sweep_folders(local_sweep: Path, tmp_path: Path, runner: CliRunner) -> None:
     """Fig. 4's cells run as several sweeps (one per stage or learner) and are shown as one grid."""
     other = tmp_path / "other"

@@ -70,7 +70,7 @@ def print_summary(folders: Sequence[Path], json_out: bool, figure_path: Path | N
             str(p.seeds_failed),
             _fmt(p.falls.mean, p.falls.half_width),
             _fmt(p.violations.mean, p.violations.half_width),
-            f"{p.steps.mean:.0f}",
+            "-" if math.isnan(p.steps.mean) else f"{p.steps.mean:,.0f}",
         )
     console.print(table)
     console.print(
