@@ -344,13 +344,13 @@ def count_axis(ax: Any) -> None:
 
 def save_figure(fig: Any, path: Path) -> Path:
     """Write a PNG whole or not at all: an interrupt or a full disk leaves the figure that was there."""
-    path.parent.mkdir(parents=True, exist_ok=True)
     buffer = io.BytesIO()
     try:
         fig.savefig(buffer, format="png", dpi=120)
     finally:
         plt.close(fig)
     try:
+        path.parent.mkdir(parents=True, exist_ok=True)
         atomic.write_bytes(path, buffer.getvalue())
     except OSError as exc:
         raise RunError(

@@ -228,3 +228,5 @@ def test_a_figure_that_cannot_be_written_is_one_clear_error(tmp_path: Path, monk
     monkeypatch.setattr(atomic, "write_bytes", full)
     with pytest.raises(RunError, match=r"cannot write the figure .*No space left on device.*free some space"):
         plotting.save_figure(plt.figure(), tmp_path / "f.png")
+    with pytest.raises(RunError, match=r"cannot write the figure '/proc/x/f.png' \(No such file or directory\)"):
+        plotting.save_figure(plt.figure(), Path("/proc/x/f.png"))  # its folder cannot be made
