@@ -57,17 +57,34 @@ def _value_name(value: str) -> str:
     return value.replace("/", "_").replace(" ", "")
 
 
-def parse_grid(items: list[str]) -> dict[str, list[str]]:
-    """``--grid learner.gamma=0.97,0.99`` -> {"learner.gamma": ["0.97", "0.99"]}."""
-    grid: dict[str, list[str]] = {}
-    for item in items:
-        key, sep, values = item.partition("=")
-        if not sep or "." not in key or not values:
+def parse_axes(learners: str | None, sigma: str | None, grid: Sequence[str]) -> dict[str, list[str]]:
+    """The grid's axes, key -> values: ``--learners cal,mpml``, ``--sigma 0.005,0.1`` and each
+    ``--grid section.key=v1,v2``. An axis without values, a value listed twice or a key given twice is
+    refused: each would make an empty grid, two cells of one name, or silently drop values."""
+    given: list[tuple[str, str, str]] = []  # (option as the user wrote it, key, values)
+    if learners is not None:
+        given.append((f"--learners '{learners}'", "learner.plugin", learners))
+    if sigma is not None:
+        given.append((f"--sigma '{sigma}'", SIGMA_KEY, sigma))
+    for item in grid:
+        key, sep, text = item.partition("=")
+        if not sep or "." not in key:
             raise ConfigError(
                 f"--grid '{item}': expected section.key=v1,v2, for example --grid learner.gamma=0.97,0.99"
             )
-        grid[key.strip()] = [v.strip() for v in values.split(",") if v.strip()]
-    return grid
+        given.append((f"--grid '{item}'", key.strip(), text))
+    axes: dict[str, list[str]] = {}
+    for option, key, text in given:
+        values = [v.strip() for v in text.split(",") if v.strip()]
+        if not values:
+            raise ConfigError(f"{option}: no values; list them separated by commas, as in --sigma 0.005,0.1")
+        twice = next((v for i, v in enumerate(values) if v in values[:i]), None)
+        if twice is not None:
+            raise ConfigError(f"{option} lists '{twice}' twice; give each value once")
+        if key in axes:
+            raise ConfigError(f"{option}: {key} is already an axis of this grid; give all its values in one place")
+        axes[key] = values
+    return axes
 
 
 AXIS_NAMES = {"learner.plugin": "", SIGMA_KEY: "sigma"}
@@ -82,6 +99,11 @@ def make_cells(base: str, axes: dict[str, list[str]], seeds: int) -> list[Cell]:
         ]
         name = "-".join(parts)
         overrides = tuple(f"{k}={v}" for k, v in zip(keys, combo, strict=True))
+        if any(c.profile == name for c in cells):
+            raise ConfigError(
+                f"two grid points get the same name '{name}' (in names, '/' becomes '_' and spaces go):"
+                " give values that differ otherwise"
+            )
         cells.extend(Cell(name, seed, overrides) for seed in range(seeds))
     return cells
 

@@ -640,3 +640,25 @@ def test_a_ray_worker_gets_no_staged_write_of_the_drivers_copy(tmp_path: Path) -
     (run / "checkpoints" / ".000001000.staging" / "meta.json").write_text("{")
     (run / ".metrics.csv.tmp").write_text("step")
     assert list(folder_files(tmp_path, run)) == ["runs/p/s0/checkpoints/000000500/meta.json"]
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["--sigma", ","], "--sigma ',': no values"),
+        (["--learners", ""], "--learners '': no values"),
+        (["--grid", "learner.gamma=,"], "--grid 'learner.gamma=,': no values"),
+        (["--sigma", "0.1,0.02,0.1"], "--sigma '0.1,0.02,0.1' lists '0.1' twice"),
+        (["--sigma", "0.1", "--grid", "learner.ou_sigma=0.2"], "learner.ou_sigma is already an axis"),
+        (["--grid", "learner.gamma=0.9", "--grid", "learner.gamma=0.97"], "learner.gamma is already an axis"),
+        (["--grid", "task.name=a/b,a_b"], "two grid points get the same name 'base-namea_b'"),
+    ],
+)
+def test_a_grid_that_is_empty_repeats_a_value_or_an_axis_is_refused_and_writes_nothing(
+    tmp_path: Path, base: Path, runner: CliRunner, args: list[str], message: str
+) -> None:
+    result = runner.invoke(
+        app, ["sweep", "-p", str(base), *args, "--seeds", "1", "--steps", "40", "--out", str(tmp_path / "s")]
+    )
+    assert result.exit_code == 2 and message in result.stderr, result.output
+    assert len(result.stderr.strip().splitlines()) == 1 and not (tmp_path / "s").exists()

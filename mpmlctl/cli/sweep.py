@@ -16,15 +16,11 @@ from mpmlctl.cli.app import JSON_OPTION, RATE_WINDOW_S, SET_OPTION, app, command
 from mpmlctl.errors import ConfigError
 from mpmlctl.profiles import learns, load_profile
 from mpmlctl.registry import load_plugin
-from mpmlctl.sweep import SIGMA_KEY, Counts, Sweep, parse_grid, run_local
+from mpmlctl.sweep import SIGMA_KEY, Counts, Sweep, parse_axes, run_local
 from mpmlctl.training import check_steps
 
 LOG_PERIOD_S = 60.0
 """Where the display is not a terminal (a log file), a progress line at least this often, s."""
-
-
-def _csv(text: str | None) -> list[str]:
-    return [v.strip() for v in (text or "").split(",") if v.strip()]
 
 
 def _fmt(mean: float, half: float) -> str:
@@ -132,12 +128,7 @@ def sweep_command(
                 " (--jobs 1, --batch 1, --executor local)"
             )
         batch = 1
-    axes: dict[str, list[str]] = {}
-    if learners:
-        axes["learner.plugin"] = _csv(learners)
-    if sigma:
-        axes[SIGMA_KEY] = _csv(sigma)
-    axes.update(parse_grid(grid))
+    axes = parse_axes(learners, sigma, grid)
     if not learns(base) and "learner.plugin" not in axes:
         raise ConfigError(
             f"profile '{base.name}' learns nothing (no learner, no learning controller); give --learners or a"
