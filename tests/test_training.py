@@ -148,6 +148,32 @@ def test_resume_of_another_profile_is_refused(runner: CliRunner, fast_profile: P
     assert "is of profile 'fast', not 'sim-mpml'" in result.stderr
 
 
+@pytest.mark.parametrize(
+    ("extra", "message"),
+    [
+        (["--seed", "3"], "--seed is for a new run; a resumed run keeps its seed and its folder"),
+        (["--out", "elsewhere"], "--out is for a new run; a resumed run keeps its seed and its folder"),
+        (["--resume", "RUN"], "twice; give each run once"),
+    ],
+)
+def test_a_resume_with_a_new_runs_option_or_the_same_run_twice_is_refused_and_changes_nothing(
+    runner: CliRunner, fast_profile: Path, tmp_path: Path, extra: list[str], message: str
+) -> None:
+    run = train(runner, fast_profile, tmp_path / "runs")
+    before = sorted(p.name for p in (run / "checkpoints").iterdir())
+    result = runner.invoke(app, ["train", "--resume", str(run), *[str(run) if a == "RUN" else a for a in extra]])
+    assert result.exit_code == 2 and message in result.stderr and len(result.stderr.strip().splitlines()) == 1
+    assert sorted(p.name for p in (run / "checkpoints").iterdir()) == before and not (tmp_path / "elsewhere").exists()
+
+
+def test_seed_and_seeds_together_are_refused(runner: CliRunner, fast_profile: Path, tmp_path: Path) -> None:
+    result = runner.invoke(
+        app, ["train", "-p", str(fast_profile), "--seed", "1", "--seeds", "0-1", "--out", str(tmp_path / "runs")]
+    )
+    assert result.exit_code == 2 and "--seed and --seeds both name the seeds" in result.stderr
+    assert not (tmp_path / "runs").exists()
+
+
 def test_unwritable_output_is_detected_before_training(runner: CliRunner, fast_profile: Path, tmp_path: Path) -> None:
     blocker = tmp_path / "a-file"
     blocker.write_text("not a folder")

@@ -108,6 +108,10 @@ def _resume_targets(
     """The runs to resume, each locked until this process ends (a second writer is refused)."""
     if overrides:
         raise ConfigError("--set cannot change a run being resumed; start a new run instead")
+    named = [path.resolve() for path in resume]
+    twice = next((path for i, path in enumerate(resume) if named[i] in named[:i]), None)
+    if twice is not None:
+        raise ConfigError(f"--resume names '{twice}' twice; give each run once")
     targets: list[Target] = []
     try:
         for path in resume:
@@ -184,12 +188,12 @@ def _test_text(rows: list[dict[str, object]]) -> str:
 def train_command(
     profile: str | None = typer.Option(None, "--profile", "-p", help="Profile name or .toml path."),
     steps: int | None = typer.Option(None, "--steps", min=1, help="Learning steps per run (default: the profile's)."),
-    seed: int = typer.Option(0, "--seed", min=0, help="Seed of every random choice in the run."),
+    seed: int | None = typer.Option(None, "--seed", min=0, help="Seed of every random choice in the run [default: 0]."),
     seeds: str | None = typer.Option(
         None, "--seeds", help="Train these seeds in lock step in one process, e.g. 0-9 or 0,3,5 (one run folder each)."
     ),
     overrides: list[str] = SET_OPTION,
-    out: Path = typer.Option(Path("runs"), "--out", help="Folder under which run folders are made."),
+    out: Path | None = typer.Option(None, "--out", help="Folder under which run folders are made [default: runs]."),
     resume: list[Path] = typer.Option(
         [], "--resume", help="Continue this run folder from its last checkpoint (repeat to resume a batch)."
     ),
@@ -205,6 +209,13 @@ def train_command(
         raise ConfigError("--dry-run starts a new run; it cannot be combined with --resume")
     if resume and seeds is not None:
         raise ConfigError("--seeds starts new runs; to resume a batch, repeat --resume RUN for each run")
+    if resume and (seed is not None or out is not None):
+        raise ConfigError(
+            f"{'--seed' if seed is not None else '--out'} is for a new run; a resumed run keeps its seed and its folder"
+        )
+    if seed is not None and seeds is not None:
+        raise ConfigError("--seed and --seeds both name the seeds; give one of them")
+    out = Path("runs") if out is None else out
     if seeds is not None and run_dir is not None:
         raise ConfigError("--run-dir names one run folder; it cannot be combined with --seeds")
     if cells is not None:
@@ -214,7 +225,7 @@ def train_command(
     else:
         if profile is None:
             raise ConfigError("train needs --profile NAME (see 'mpmlctl profiles') or --resume RUN")
-        targets = _new_targets(profile, overrides, parse_seeds(seeds) if seeds else [seed], steps, dry_run)
+        targets = _new_targets(profile, overrides, parse_seeds(seeds) if seeds else [seed or 0], steps, dry_run)
         check_writable(run_dir.parent if run_dir is not None else out)
         for target in targets:
             target.path = run_dir
