@@ -59,7 +59,17 @@ def _specs(targets: list[Path], profiles: list[str], overrides: list[str], rerun
         specs = [Spec("run", str(p), rerun=rerun) for p in found] or [Spec("profile", p) for p in DEFAULT_PROFILES]
     if overrides and not profiles:
         raise ConfigError("--set applies to --profile evaluations only; a run is evaluated with its own profile")
-    return specs
+    return _once(specs)
+
+
+def _once(specs: list[Spec]) -> list[Spec]:
+    """Each source once: a run named twice, or found under two of the folders given, is one run of its row."""
+    unique: dict[tuple[str, str], Spec] = {}
+    for spec in specs:
+        key = (spec.kind, spec.target if spec.kind == "profile" else str(Path(spec.target).resolve()))
+        seen = unique.setdefault(key, spec)
+        unique[key] = replace(seen, hardware=seen.hardware or spec.hardware)
+    return list(unique.values())
 
 
 def writable_folder(path: Path, option: str) -> Path:

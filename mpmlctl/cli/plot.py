@@ -38,11 +38,14 @@ def plot_command(
     if robots:
         raise ConfigError(f"--reference {', '.join(robots)}: runs on a robot, and figures never move one")
 
-    found = [r for target in runs for r in (runs_under(target) if target.is_dir() else [])]
+    found: dict[Path, Path] = {}  # a run named twice, or found under two of the folders, is drawn once
+    for target in runs:
+        for run in runs_under(target) if target.is_dir() else []:
+            found.setdefault(run.resolve(), run)
     if not found:
         raise RunError(f"no run folders under {', '.join(map(str, runs))}; give folders made by 'mpmlctl train'")
     writable_folder(out, "-o")
-    chosen, left = plotting.read_runs(found)
+    chosen, left = plotting.read_runs(list(found.values()))
     if not chosen:
         raise RunError(f"nothing to draw: {'; '.join(left_out_notes(left))}")
     for note in left_out_notes(left):

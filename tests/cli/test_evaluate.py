@@ -108,6 +108,15 @@ def test_a_run_is_shown_from_its_record_without_building_a_plant(
         assert [e["switches"] for e in mine] == [int(r["switches"]) for r in last]
 
 
+def test_a_run_named_twice_or_found_under_two_targets_is_one_run_of_its_row(
+    runner: CliRunner, fast_runs: Path, no_plants: list[str]
+) -> None:
+    first = sorted((fast_runs / "fast").iterdir())[0]
+    data = eval_json(runner, str(fast_runs), str(first), str(first.parent / "." / first.name), str(fast_runs / "fast"))
+    (row,) = data["rows"]
+    assert row["runs"] == 2 and len(data["episodes"]) == 4
+
+
 def test_rerun_gives_the_recorded_numbers(runner: CliRunner, fast_runs: Path) -> None:
     recorded, rerun = eval_json(runner, str(fast_runs)), eval_json(runner, str(fast_runs), "--rerun")
     assert not any(e["recorded"] for e in rerun["episodes"])

@@ -81,7 +81,8 @@ def test_unfinished_runs_are_named_with_where_their_curves_end(
     with (stopped / "metrics.csv").open("a") as metrics:
         metrics.write("9")  # a row whose append a kill cut short: not a test at step 9
 
-    result = runner.invoke(app, ["plot", str(tmp_path / "runs"), str(fast_runs), "-o", str(tmp_path / "figs")])
+    targets = [str(tmp_path / "runs"), str(stopped), str(fast_runs)]  # the stopped run named twice counts once
+    result = runner.invoke(app, ["plot", *targets, "-o", str(tmp_path / "figs")])
     assert result.exit_code == 0, result.output
     flat = " ".join(result.stdout.split())
     assert (
