@@ -163,6 +163,8 @@ def test_one_summary_over_several_sweep_folders(local_sweep: Path, tmp_path: Pat
     assert result.exit_code == 0, result.output
     alone = json.loads(runner.invoke(app, ["sweep", "--summary", str(local_sweep), "--json"]).stdout)
     assert json.loads(result.stdout) == alone + alone
+    again = ["--summary", str(local_sweep), "--summary", str(local_sweep / "."), "--figure", str(png)]
+    assert json.loads(runner.invoke(app, ["sweep", *again, "--json"]).stdout) == alone  # one folder, named twice
     assert png.stat().st_size > 10_000
     stray = runner.invoke(app, ["sweep", "--figure", str(png)])
     assert stray.exit_code == 2 and "--figure goes with --summary" in stray.stderr

@@ -34,6 +34,10 @@ def print_summary(folders: Sequence[Path], json_out: bool, figure_path: Path | N
     default ``safety.png`` in the first folder)."""
     from mpmlctl.sweep_summary import figure, summarize
 
+    unique: dict[Path, Path] = {}  # a folder named twice is summarized once
+    for folder in folders:
+        unique.setdefault(folder.resolve(), folder)
+    folders = list(unique.values())
     points = [p for folder in folders for p in summarize(folder)]
     png = figure(points, figure_path or folders[0] / "safety.png")
     if json_out:
