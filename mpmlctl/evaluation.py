@@ -16,6 +16,7 @@ transitions and the four joint angles, q_hat one idealized step under the NMPC a
 from __future__ import annotations
 
 import csv
+import io
 import math
 import multiprocessing
 import re
@@ -26,7 +27,7 @@ from typing import Any
 
 import numpy as np
 
-from mpmlctl.atomic import visible_files
+from mpmlctl.atomic import visible_files, write_text
 from mpmlctl.contracts import State
 from mpmlctl.episode import TRAJECTORY_COLUMNS, EpisodeResult, Loop
 from mpmlctl.errors import RunError
@@ -347,10 +348,11 @@ def save_trajectories(folder: Path, label: str, results: list[EpisodeResult]) ->
     for r in results:
         path = target / f"{POSE_NAMES[r.pose]}-{counts[r.pose]}.csv"
         counts[r.pose] += 1
-        with path.open("w", newline="", encoding="utf-8") as handle:
-            writer = csv.writer(handle)
-            writer.writerow(TRAJECTORY_COLUMNS)
-            writer.writerows(r.trajectory or [])
+        text = io.StringIO(newline="")
+        writer = csv.writer(text)
+        writer.writerow(TRAJECTORY_COLUMNS)
+        writer.writerows(r.trajectory or [])
+        write_text(path, text.getvalue())  # whole or absent: an interrupted eval leaves no cut episode
 
 
 def evaluate_all(specs: list[Spec], episodes: int, save_dir: str | None, jobs: int) -> list[Evaluated]:

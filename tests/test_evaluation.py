@@ -1,11 +1,16 @@
-"""Evaluation helpers: when a run first did the task."""
+"""Evaluation helpers: when a run first did the task, where its runs are, and the trajectory files."""
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 from typing import Any
 
-from mpmlctl.evaluation import runs_under, steps_to_learn
+import pytest
+
+from mpmlctl import atomic
+from mpmlctl.episode import EpisodeResult
+from mpmlctl.evaluation import runs_under, save_trajectories, steps_to_learn
 
 
 def pair(step: int, sitting: int, standing: int) -> list[dict[str, Any]]:
@@ -31,3 +36,23 @@ def test_a_run_still_being_created_is_not_listed(tmp_path: Path) -> None:
         (tmp_path / rel).write_text("{}")
     assert runs_under(tmp_path / "runs") == [tmp_path / "runs" / "a" / "s0"]
     assert runs_under(tmp_path / "runs" / "a" / "s0" / "run.json") == []  # not a folder
+
+
+def test_an_interrupted_trajectory_write_leaves_whole_files_only(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    episode = EpisodeResult(0, 2, 0, [], 0.0, 0.0, False, 0.0, 0.0, 0, 0, 0, 0, trajectory=[[0.5] * 3] * 2)
+    replaced: list[str] = []
+    real_replace = os.replace
+
+    def replace_once(src: str, dst: str) -> None:
+        if replaced:
+            raise KeyboardInterrupt  # Ctrl-C while the second episode's file is written
+        replaced.append(dst)
+        real_replace(src, dst)
+
+    monkeypatch.setattr(atomic.os, "replace", replace_once)
+    with pytest.raises(KeyboardInterrupt):
+        save_trajectories(tmp_path, "run", [episode, episode])
+    assert sorted(p.name for p in (tmp_path / "run").iterdir()) == ["sitting-0.csv"]
+    assert (tmp_path / "run" / "sitting-0.csv").read_text().count("\n") == 3
