@@ -126,6 +126,8 @@ def known_profiles() -> dict[str, Path]:
 def locate(name_or_path: str) -> Path:
     if name_or_path.endswith(".toml") or os.sep in name_or_path:
         path = Path(name_or_path)
+        if path.is_dir():
+            raise ConfigError(f"profile file '{path}' is a folder; give a profile name or a .toml file")
         if not path.is_file():
             raise ConfigError(f"profile file '{path}' does not exist; give a profile name or an existing .toml path")
         return path

@@ -65,6 +65,8 @@ def test_unknown_profile_name_suggests_the_closest(runner: CliRunner) -> None:
 
 def test_missing_profile_path(runner: CliRunner, tmp_path: Path) -> None:
     fails_with(runner, ["show", str(tmp_path / "nope.toml")], "does not exist")
+    (tmp_path / "folder.toml").mkdir()
+    fails_with(runner, ["show", str(tmp_path / "folder.toml")], "is a folder; give a profile name or a .toml file")
 
 
 def test_toml_syntax_error_names_the_line(runner: CliRunner, write_profile: WriteProfile) -> None:
