@@ -118,9 +118,13 @@ def emulate_command(
             f" Try: mpmlctl hw scan --port {link or port}"
         )
 
+    try:
+        plant = pybullet_plant({"friction": friction})
+    except ValidationError:
+        raise ConfigError(f"--friction '{friction}': expected none, coulomb or thermal") from None
     emulator = serve(
         config.servo_specs(),
-        plant=pybullet_plant({"friction": friction}),
+        plant=plant,
         link=link,
         faults=faults,
         stop_event=stop,

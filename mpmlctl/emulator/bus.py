@@ -75,9 +75,15 @@ class Emulator:
         os.set_blocking(self._master, False)
         self.port = os.ttyname(self._slave)
         if self.link is not None:
-            with contextlib.suppress(FileNotFoundError):
-                self.link.unlink()
-            self.link.symlink_to(self.port)
+            try:
+                if self.link.is_symlink():  # an earlier emulator's link; a file or folder there is never removed
+                    self.link.unlink()
+                self.link.symlink_to(self.port)
+            except OSError as exc:
+                self._close_port()
+                raise ConfigError(
+                    f"emulator link '{self.link}': cannot be made ({exc.strerror}); give a new path or an old link"
+                ) from None
             self.port = str(self.link)
         self._started = time.monotonic()
         self._threads = [threading.Thread(target=self._serve, name="dxl-emulator-bus", daemon=True)]

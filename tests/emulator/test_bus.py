@@ -15,6 +15,7 @@ import serial
 from mpmlctl.emulator import Emulator, FaultConfig, ServoSpec, serve
 from mpmlctl.emulator import control_table as ct
 from mpmlctl.emulator.protocol import ErrorCode, Instruction, PacketParser, build_packet
+from mpmlctl.errors import ConfigError
 
 IDS = (1, 2, 3)
 LED = ct.BY_NAME["led"].address
@@ -197,6 +198,17 @@ def test_a_vanished_port_breaks_the_client_and_removes_the_link(tmp_path: Path) 
             with pytest.raises(serial.SerialException):
                 client.write(build_packet(1, Instruction.PING))
                 client.read(14)
+
+
+def test_a_link_replaces_an_old_link_but_never_a_file(tmp_path: Path) -> None:
+    link = tmp_path / "ttyDXL"
+    link.symlink_to("/dev/pts/999")  # left by an emulator that was killed
+    with Emulator([ServoSpec(1, 0)], link=link):
+        assert os.path.realpath(link).startswith("/dev/pts/") and os.path.realpath(link) != "/dev/pts/999"
+    link.write_text("a user's file")
+    with pytest.raises(ConfigError, match="cannot be made"):
+        Emulator([ServoSpec(1, 0)], link=link).start()
+    assert link.read_text() == "a user's file"
 
 
 def test_serve_runs_in_a_thread_until_stopped(tmp_path: Path) -> None:

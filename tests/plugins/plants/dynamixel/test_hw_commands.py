@@ -66,6 +66,22 @@ def test_emulate_refuses_a_bad_fault_option(runner: CliRunner) -> None:
     assert result.exit_code == 2 and "fault option drop_probability" in result.stderr and "found 2.0" in result.stderr
 
 
+def test_emulate_refuses_an_unknown_friction_and_a_link_over_a_file_which_it_keeps(
+    runner: CliRunner, tmp_path: Path
+) -> None:
+    result = runner.invoke(app, ["emulate", "--friction", "sticky"])
+    assert result.exit_code == 2 and result.stderr == "error: --friction 'sticky': expected none, coulomb or thermal\n"
+    notes = tmp_path / "notes.txt"
+    notes.write_text("keep me")
+    result = runner.invoke(app, ["emulate", "--link", str(notes)])
+    assert (
+        result.exit_code == 2
+        and len(result.stderr.splitlines()) == 1
+        and "cannot be made (File exists)" in result.stderr
+    )
+    assert notes.read_text() == "keep me"
+
+
 def test_scan_of_a_missing_port_is_a_usage_error(runner: CliRunner, tmp_path: Path) -> None:
     not_a_device = tmp_path / "notes.txt"
     not_a_device.write_text("x")
