@@ -82,6 +82,11 @@ def test_emulate_refuses_an_unknown_friction_and_a_link_over_a_file_which_it_kee
     assert notes.read_text() == "keep me"
 
 
+def test_scan_at_a_rate_no_servo_speaks_is_a_usage_error_before_the_port_opens(runner: CliRunner) -> None:
+    result = runner.invoke(app, ["hw", "scan", "--port", "/dev/null", "--baudrate", "0"])
+    assert result.exit_code == 2 and result.stderr.startswith("error: baud rate 0 is not a Dynamixel rate; use one of")
+
+
 def test_scan_of_a_missing_port_is_a_usage_error(runner: CliRunner, tmp_path: Path) -> None:
     not_a_device = tmp_path / "notes.txt"
     not_a_device.write_text("x")
