@@ -7,7 +7,8 @@ import json
 import logging
 import os
 import sys
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
+from pathlib import Path
 from typing import Any, ParamSpec, TypeVar
 
 import typer
@@ -108,6 +109,14 @@ def command(fn: Callable[P, R]) -> Callable[P, R]:
             raise typer.Exit(interrupt_exit_code(exc)) from None
 
     return wrapper
+
+
+def distinct_paths(paths: Iterable[Path]) -> list[Path]:
+    """``paths`` without repeats of one file or folder (however spelled), each as first given, in order."""
+    unique: dict[Path, Path] = {}
+    for path in paths:
+        unique.setdefault(path.resolve(), path)
+    return list(unique.values())
 
 
 def print_json(data: Any) -> None:

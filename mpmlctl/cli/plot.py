@@ -7,7 +7,7 @@ from typing import TYPE_CHECKING
 
 import typer
 
-from mpmlctl.cli.app import app, command, console
+from mpmlctl.cli.app import app, command, console, distinct_paths
 from mpmlctl.cli.evaluate import left_out_notes, writable_folder
 from mpmlctl.errors import ConfigError, RunError
 from mpmlctl.evaluation import is_hardware, runs_under
@@ -38,14 +38,11 @@ def plot_command(
     if robots:
         raise ConfigError(f"--reference {', '.join(robots)}: runs on a robot, and figures never move one")
 
-    found: dict[Path, Path] = {}  # a run named twice, or found under two of the folders, is drawn once
-    for target in runs:
-        for run in runs_under(target) if target.is_dir() else []:
-            found.setdefault(run.resolve(), run)
+    found = distinct_paths(r for target in runs for r in (runs_under(target) if target.is_dir() else []))
     if not found:
         raise RunError(f"no run folders under {', '.join(map(str, runs))}; give folders made by 'mpmlctl train'")
     writable_folder(out, "-o")
-    chosen, left = plotting.read_runs(list(found.values()))
+    chosen, left = plotting.read_runs(found)
     if not chosen:
         raise RunError(f"nothing to draw: {'; '.join(left_out_notes(left))}")
     for note in left_out_notes(left):

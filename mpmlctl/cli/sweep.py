@@ -12,7 +12,17 @@ import typer
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 from rich.table import Table
 
-from mpmlctl.cli.app import JSON_OPTION, RATE_WINDOW_S, SET_OPTION, app, command, console, print_json, recent_rate
+from mpmlctl.cli.app import (
+    JSON_OPTION,
+    RATE_WINDOW_S,
+    SET_OPTION,
+    app,
+    command,
+    console,
+    distinct_paths,
+    print_json,
+    recent_rate,
+)
 from mpmlctl.errors import ConfigError
 from mpmlctl.profiles import learns, load_profile
 from mpmlctl.registry import load_plugin
@@ -34,10 +44,7 @@ def print_summary(folders: Sequence[Path], json_out: bool, figure_path: Path | N
     default ``safety.png`` in the first folder)."""
     from mpmlctl.sweep_summary import figure, summarize
 
-    unique: dict[Path, Path] = {}  # a folder named twice is summarized once
-    for folder in folders:
-        unique.setdefault(folder.resolve(), folder)
-    folders = list(unique.values())
+    folders = distinct_paths(folders)  # a folder named twice is summarized once
     points = [p for folder in folders for p in summarize(folder)]
     png = figure(points, figure_path or folders[0] / "safety.png")
     if json_out:
