@@ -25,6 +25,13 @@ SERVO_JOINT = {
 }
 BAUD_RATES = (57600, 115200, 1_000_000, 2_000_000, 3_000_000, 4_000_000)
 
+
+def baud_rate_error(rate: int) -> str | None:
+    """Why ``rate`` (bit/s) cannot be the bus speed, or None when it can."""
+    if rate in BAUD_RATES:
+        return None
+    return f"baud rate {rate} is not a Dynamixel rate; use one of {', '.join(map(str, BAUD_RATES))}"
+
 # FACTS section 4 NMPC bounds widened by 0.10 rad: the NMPC may touch its bounds, hardware must not stop.
 MARGIN = 0.10
 Q_MIN: Quad = (-1.57 - MARGIN, -2.53 - MARGIN, -0.61 - MARGIN, -3.00 - MARGIN)
@@ -148,8 +155,8 @@ class DynamixelConfig(_Frozen):
 
     @model_validator(mode="after")
     def _consistent(self) -> DynamixelConfig:
-        if self.baudrate not in BAUD_RATES:
-            raise ValueError(f"baudrate {self.baudrate} is not a Dynamixel rate; use one of {BAUD_RATES}")
+        if (why := baud_rate_error(self.baudrate)) is not None:
+            raise ValueError(why)
         if self.bus_time > 0.5 * self.dt:
             raise ValueError(
                 f"at {self.baudrate} bit/s one control step needs {1000 * self.bus_time:.1f} ms on the bus, more than "

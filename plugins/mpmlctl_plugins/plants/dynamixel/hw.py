@@ -7,7 +7,7 @@ from dataclasses import dataclass
 from mpmlctl.errors import ConfigError, HardwareError
 from mpmlctl_plugins.plants.dynamixel import control_table as ct
 from mpmlctl_plugins.plants.dynamixel.bus import ServoBus
-from mpmlctl_plugins.plants.dynamixel.config import BAUD_RATES, DynamixelConfig
+from mpmlctl_plugins.plants.dynamixel.config import DynamixelConfig, baud_rate_error
 
 
 @dataclass(frozen=True, slots=True)
@@ -47,8 +47,8 @@ def _info(bus: ServoBus, servo_id: int, model: int, firmware: int) -> ServoInfo:
 
 def scan(port: str, baudrate: int = 1_000_000, latency_timer_ms: float = 4.0) -> list[ServoInfo]:
     """Every servo answering a broadcast ping on ``port``, sorted by ID (HardwareError if the port fails)."""
-    if baudrate not in BAUD_RATES:
-        raise ConfigError(f"baud rate {baudrate} is not a Dynamixel rate; use one of {', '.join(map(str, BAUD_RATES))}")
+    if (why := baud_rate_error(baudrate)) is not None:
+        raise ConfigError(why)
     bus = ServoBus(port, baudrate, retries=2, latency_timer_ms=latency_timer_ms)
     bus.open()
     try:
