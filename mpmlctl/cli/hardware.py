@@ -22,6 +22,14 @@ hw = typer.Typer(help="Inspect the Dynamixel servo bus (torque is never enabled)
 app.add_typer(hw, name="hw")
 
 
+FAULT_OPTIONS = {
+    "corrupt_probability": "--corrupt",
+    "drop_probability": "--drop",
+    "latency_ms": "--latency-ms",
+    "vanish_after_s": "--vanish-after",
+}
+
+
 def _dynamixel_plugin(profile: str, overrides: list[str]) -> tuple[Any, Any]:
     resolved = load_profile(profile, overrides)
     if resolved.plant.plugin != "dynamixel":
@@ -102,7 +110,7 @@ def emulate_command(
         )
     except ValidationError as exc:
         err = exc.errors()[0]
-        raise ConfigError(f"fault option {err['loc'][0]}: {err['msg']}, found {err['input']!r}") from None
+        raise ConfigError(f"{FAULT_OPTIONS[str(err['loc'][0])]}: {err['msg']}, found {err['input']!r}") from None
     stop = threading.Event()
 
     def request_stop(signum: int, frame: FrameType | None) -> None:

@@ -11,7 +11,7 @@ from pydantic import BaseModel, ConfigDict, Field
 class FaultConfig(BaseModel):
     """Faults applied to the emulator's status packets (instruction packets are never altered)."""
 
-    model_config = ConfigDict(frozen=True, extra="forbid")
+    model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
 
     corrupt_probability: float = Field(
         0.0,

@@ -9,6 +9,7 @@ import sys
 import time
 from pathlib import Path
 
+import pytest
 from dxl_emulated import Launcher
 from mpmlctl_plugins.plants.dynamixel import DynamixelConfig
 from typer.testing import CliRunner
@@ -61,9 +62,14 @@ def test_emulate_serves_until_interrupted(tmp_path: Path, runner: CliRunner) -> 
     assert proc.returncode == 0 and "stopped after" in stdout
 
 
-def test_emulate_refuses_a_bad_fault_option(runner: CliRunner) -> None:
-    result = runner.invoke(app, ["emulate", "--drop", "2"])
-    assert result.exit_code == 2 and "fault option drop_probability" in result.stderr and "found 2.0" in result.stderr
+@pytest.mark.parametrize(
+    ("option", "value", "problem"),
+    [("--drop", "2", "less than or equal to 1"), ("--corrupt", "nan", "finite"), ("--latency-ms", "inf", "finite")],
+)
+def test_emulate_names_a_bad_fault_option(runner: CliRunner, option: str, value: str, problem: str) -> None:
+    result = runner.invoke(app, ["emulate", option, value])
+    assert result.exit_code == 2 and result.stderr.startswith(f"error: {option}: ") and problem in result.stderr
+    assert result.stderr.count("\n") == 1
 
 
 def test_emulate_refuses_an_unknown_friction_and_a_link_over_a_file_which_it_keeps(
