@@ -205,7 +205,7 @@ def why_no_results(run: RunFolder, profile: Profile) -> str | None:
         return "dry"
     if (run.path / "final").is_dir():
         return None
-    newest = run.latest_checkpoint()
+    newest = run.latest_checkpoint(arrays=False)
     return "untested" if newest is None or not newest.metrics else None
 
 
@@ -261,11 +261,13 @@ def restore_controller(loop: Loop, state: State | None) -> None:
         loop.controller.restore(state)
 
 
-def last_checkpoint(path: Path) -> tuple[Checkpoint, int | None]:
+def last_checkpoint(path: Path, *, arrays: bool = True) -> tuple[Checkpoint, int | None]:
     """A run's final checkpoint, else its newest one (verified), holding at least one test pair; and, for
-    the newest one, its learning steps (``Evaluated.unfinished_at``). Training writes ``final`` last."""
+    the newest one, its learning steps (``Evaluated.unfinished_at``). Training writes ``final`` last.
+    ``arrays``: as in ``load_checkpoint``."""
     finished = (path / "final").is_dir()
-    ckpt = load_checkpoint(path / "final") if finished else RunFolder(path).latest_checkpoint()
+    run = RunFolder(path)
+    ckpt = load_checkpoint(path / "final", arrays=arrays) if finished else run.latest_checkpoint(arrays=arrays)
     if ckpt is None or not ckpt.metrics:
         raise RunError(f"run '{path}' has no completed test episode yet; train it longer (or resume it) first")
     return ckpt, None if finished else ckpt.steps
@@ -290,7 +292,7 @@ def resolve(spec: Spec) -> Source:
 
 def recorded(path: Path) -> Evaluated:
     """A run's last greedy test pair as its checkpoint records it; no plant, controller or learner is built."""
-    ckpt, unfinished_at = last_checkpoint(path)
+    ckpt, unfinished_at = last_checkpoint(path, arrays=False)
     pair = ckpt.metrics[-2:]
     try:
         if [row["pose"] for row in pair] != list(POSE_NAMES):

@@ -476,13 +476,14 @@ class RunFolder:
         folders = [p for p in self.checkpoint_folders() if p.name.isdigit()]
         return int(folders[0].name) if folders else None
 
-    def latest_checkpoint(self) -> Checkpoint | None:
-        """The newest checkpoint; a damaged newest one is an error, never silently skipped."""
+    def latest_checkpoint(self, *, arrays: bool = True) -> Checkpoint | None:
+        """The newest checkpoint; a damaged newest one is an error, never silently skipped. ``arrays``:
+        as in ``load_checkpoint``."""
         folders = self.checkpoint_folders()
         if not folders:
             return None
         try:
-            ckpt = load_checkpoint(folders[0])
+            ckpt = load_checkpoint(folders[0], arrays=arrays)
         except RunError as exc:
             older = f"the checkpoint at step {int(folders[1].name)}" if len(folders) > 1 else "step 0"
             raise RunError(f"{exc}; move that folder out of the run to resume from {older}") from None
@@ -498,11 +499,14 @@ def _sha(path: Path) -> str:
     return hashlib.sha256(path.read_bytes()).hexdigest()
 
 
-def load_checkpoint(folder: Path) -> Checkpoint:
-    """Read and verify a checkpoint folder (checksums of its metadata, arrays and tables)."""
+def load_checkpoint(folder: Path, *, arrays: bool = True) -> Checkpoint:
+    """Read and verify a checkpoint folder (checksums of its metadata, arrays and tables).
+
+    ``arrays`` False leaves state.npz unread (``arrays`` empty): the run's record (its tables) is all
+    that is wanted, and the learner's weights are tens of MB."""
     try:
         meta = json.loads((folder / "meta.json").read_text(encoding="utf-8"))
-        blob = (folder / "state.npz").read_bytes()
+        blob = (folder / "state.npz").read_bytes() if arrays else None
     except FileNotFoundError as exc:
         raise RunError(f"checkpoint '{folder}' is incomplete (missing {Path(exc.filename).name})") from exc
     except (OSError, json.JSONDecodeError, UnicodeDecodeError) as exc:
@@ -511,7 +515,7 @@ def load_checkpoint(folder: Path) -> Checkpoint:
         raise RunError(f"checkpoint '{folder}': unknown format; it was written by another version of mpmlctl")
     if not _sha_matches(meta, "meta_sha256"):
         raise RunError(f"checkpoint '{folder}': meta.json was changed or damaged (checksum mismatch)")
-    if hashlib.sha256(blob).hexdigest() != meta.get("sha256"):
+    if blob is not None and hashlib.sha256(blob).hexdigest() != meta.get("sha256"):
         raise RunError(f"checkpoint '{folder}': state.npz is corrupted or truncated (checksum mismatch)")
     prefixes = meta.get("tables")
     if isinstance(prefixes, dict):  # the run's own CSVs, two levels up: <run>/checkpoints/<steps>
@@ -527,7 +531,7 @@ def load_checkpoint(folder: Path) -> Checkpoint:
         steps=int(meta["steps"]),
         episodes=int(meta["episodes"]),
         meta=meta,
-        arrays=npz_to_arrays(blob, str(folder / "state.npz")),
+        arrays=npz_to_arrays(blob, str(folder / "state.npz")) if blob is not None else {},
         metrics=metrics,
         episode_rows=episodes,
     )

@@ -1,4 +1,4 @@
-"""The checkpoint benchmark: one figure per history length, measured on real run folders."""
+"""The checkpoint benchmark: one figure per history length, and a large checkpoint read whole and as a record."""
 
 from __future__ import annotations
 
@@ -6,7 +6,8 @@ from mpmlctl.bench import BenchContext
 from mpmlctl.benchmarks.checkpoints import HISTORIES, bench_checkpoint
 
 
-def test_it_times_a_checkpoint_for_each_history_length() -> None:
+def test_it_times_a_checkpoint_for_each_history_length_and_the_two_reads() -> None:
     figures = bench_checkpoint(BenchContext(quick=True))
-    assert [f.name for f in figures] == [f"checkpoint.save_ms.rows_{n}" for n in HISTORIES]
+    saves = [f"checkpoint.save_ms.rows_{n}" for n in HISTORIES]
+    assert [f.name for f in figures] == [*saves, "checkpoint.load_ms", "checkpoint.record_ms"]
     assert all(f.unit == "ms" and f.value > 0 and f.n >= 3 for f in figures)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import csv
 import io
 import json
+import shutil
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -106,6 +107,19 @@ def test_a_run_is_shown_from_its_record_without_building_a_plant(
         mine = [e for e in data["episodes"] if e["source"] == str(run)]
         assert [e["cost_to_switch"] for e in mine] == [float(last[0]["L_u"]), float(last[1]["L_l"])]
         assert [e["switches"] for e in mine] == [int(r["switches"]) for r in last]
+
+
+def test_a_record_is_read_without_the_learners_weights_which_a_rerun_still_verifies(
+    runner: CliRunner, fast_runs: Path, tmp_path: Path
+) -> None:
+    """The record is the checkpoint's verified tables; state.npz (tens of MB at 10^6 steps) is not read."""
+    copy = tmp_path / "runs"
+    shutil.copytree(fast_runs, copy)
+    weights = sorted((copy / "fast").iterdir())[0] / "final" / "state.npz"
+    weights.write_bytes(weights.read_bytes()[:100])
+    assert eval_json(runner, str(copy))["rows"] == eval_json(runner, str(fast_runs))["rows"]
+    result = runner.invoke(app, ["eval", str(copy), "--rerun", "--jobs", "1"])
+    assert result.exit_code == 2 and "state.npz is corrupted or truncated" in result.stderr
 
 
 def test_a_run_named_twice_or_found_under_two_targets_is_one_run_of_its_row(
