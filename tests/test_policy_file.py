@@ -227,6 +227,22 @@ def test_export_where_nothing_can_be_written(trained: tuple[Path, Path], tmp_pat
     export_refused(runner, trained[0], a_file / "y.policy", "is a file, not a folder")
 
 
+def test_export_over_a_policy_file_replaces_it_and_over_any_other_file_keeps_it(
+    trained: tuple[Path, Path], tmp_path: Path, runner: CliRunner
+) -> None:
+    old = tmp_path / "old.policy"
+    old.write_bytes(trained[1].read_bytes()[:100])  # a cut export: not a policy file any more
+    notes, metrics = tmp_path / "notes.txt", trained[0] / "metrics.csv"
+    notes.write_text("keep me")
+    kept = {path: path.read_bytes() for path in (old, notes, metrics)}
+    for path in kept:
+        export_refused(runner, trained[0], path, f"-o '{path}' exists and is not a readable policy file; it is kept")
+    assert {path: path.read_bytes() for path in kept} == kept
+    again = tmp_path / "again.policy"
+    again.write_bytes(trained[1].read_bytes())
+    assert runner.invoke(app, ["export", str(trained[0]), "-o", str(again)]).exit_code == 0
+
+
 def test_export_builds_no_plant(
     trained: tuple[Path, Path], tmp_path: Path, runner: CliRunner, monkeypatch: pytest.MonkeyPatch
 ) -> None:

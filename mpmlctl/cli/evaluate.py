@@ -28,7 +28,7 @@ from mpmlctl.evaluation import (
     with_results,
 )
 from mpmlctl.paper import TABLE_I
-from mpmlctl.policy_file import write_policy
+from mpmlctl.policy_file import read_policy, write_policy
 
 DEFAULT_PROFILES = ("ideal-nmpc", "sim-nmpc")
 SCALE = {"L_u": 10.0, "L_l": 10.0, "rmse": 1e4}
@@ -310,6 +310,13 @@ def export_command(
     if output.is_dir():
         raise RunError(f"-o '{output}' is a folder; give a file name, for example {output / (run.name + '.policy')}")
     writable_folder(output.parent, "-o")
+    if output.exists():
+        try:
+            read_policy(output)  # a policy file is exported again over itself; anything else is kept
+        except RunError:
+            raise RunError(
+                f"-o '{output}' exists and is not a readable policy file; it is kept: remove it or choose another -o"
+            ) from None
     source = resolve(spec)
     profile, state = source.profile, source.learner_state
     if profile.learner is None or state is None:
