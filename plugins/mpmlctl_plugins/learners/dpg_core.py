@@ -10,8 +10,9 @@ the MEAN of its active weights (one weight per tiling):
 
 Q(s, a) = V(s) + q(s)^T (a - mu(s)); TD error
 delta = r + gamma [V(s') + q(s')^T (a' - mu(s'))] - [V(s) + q(s)^T (a - mu(s))],
-the bracket dropped at a failure. Every active weight of s then moves by the full step (not by the
-step divided by the number of tilings, so a representation's output at s moves by the full step):
+the bracket dropped at a failure; a' is the behaviour's next action, or mu(s') with ``bootstrap =
+"greedy"``. Every active weight of s then moves by the full step (not by the step divided by the
+number of tilings, so a representation's output at s moves by the full step):
 actor theta_i += beta_a q(s) (then clipped to the action limit); advantage w_i += alpha delta (a - mu(s));
 critic v_i += beta_v delta e_i with replacing eligibility traces e that decay by gamma lambda per step.
 """
@@ -21,6 +22,7 @@ from __future__ import annotations
 import math
 from collections import OrderedDict
 from dataclasses import dataclass
+from typing import Literal
 
 import numpy as np
 import numpy.typing as npt
@@ -58,6 +60,12 @@ class DpgCoreConfig(BaseModel):
         1e-4, gt=0, lt=1, description="Traces below this value (a fresh trace is 1) are dropped, 1."
     )
     tilings: int = Field(16, ge=1, le=256, description="Number of tilings (active tiles per input), count.")
+    bootstrap: Literal["behaviour", "greedy"] = Field(
+        "behaviour",
+        description="The next action a' in the TD target: behaviour, as taken with its noise (the original;"
+        " the critic learns the exploring policy's return); greedy, mu(s') (Silver et al. 2014's off-policy"
+        " COPDAC-Q; the bracket is V(s')).",
+    )
 
 
 @dataclass(slots=True)
@@ -187,6 +195,8 @@ class DpgCore:
         self._fit_capacity()
         # Everything is read with the weights as they are before this update.
         there = self._read_at(x_next) if not terminal else self._weights[0]
+        if self.config.bootstrap == "greedy":
+            a_next = self._clip(there[self._mu])  # q(s')^T (a' - mu(s')) = 0: the bracket is V(s')
         self._last_read = None  # the weights change below
         delta, self._n_traced = copdac_step(
             self._weights, self._trace, self._traced, self._n_traced, slots, there, a, r, a_next, terminal,

@@ -14,7 +14,7 @@ LIMIT = 10.7745
 ALPHA, BETA_V, BETA_A, GAMMA, LAMBDA = 0.01, 0.1, 0.01, 0.97, 0.65
 
 
-def make_core(**changes: float) -> DpgCore:
+def make_core(**changes: float | str) -> DpgCore:
     return DpgCore(DpgCoreConfig(**changes), TileCoding.standard(WIDTHS), 4, LIMIT)
 
 
@@ -85,6 +85,18 @@ def test_the_bootstrap_bracket_uses_the_next_behaviour_action_and_is_dropped_at_
         expected = -0.3 + (0.0 if terminal else GAMMA * bracket)  # Q(s, a) = 0
         assert core.update(s, a, -0.3, s_next, a_next, terminal) == pytest.approx(expected, rel=1e-12)
         assert core.values(s)[0] == pytest.approx(BETA_V * expected, rel=1e-12)
+
+
+def test_a_greedy_bootstrap_takes_v_of_the_next_state_whatever_the_next_action() -> None:
+    a, a_next = np.array([0.1, 0.0, 0.0, 0.0]), np.array([0.0, 0.5, 0.0, 0.0])
+    core = make_core(bootstrap="greedy")
+    s, s_next = state(0), state(1)
+    core.update(s_next, a, -1.0, s_next, a, terminal=True)
+    core.update(s_next, a_next, -1.0, s_next, a, terminal=True)
+    core.clear_traces()
+    v_next, q_next, mu_next = core.values(s_next)
+    assert q_next @ (a_next - mu_next) != 0.0  # the behaviour bracket would differ
+    assert core.update(s, a, -0.3, s_next, a_next, terminal=False) == pytest.approx(-0.3 + GAMMA * v_next, rel=1e-12)
 
 
 def test_traces_decay_by_gamma_lambda_and_credit_earlier_states() -> None:
