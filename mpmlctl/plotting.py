@@ -224,18 +224,28 @@ def draw_learning_curves(runs: list[PlotRun]) -> Figure | None:
     return fig
 
 
+ROOT_HEIGHT_LINES = 4
+"""Fig. 5 draws this many runs, or one per profile where there are more profiles."""
+
+
+def root_height_runs(runs: list[PlotRun]) -> list[PlotRun]:
+    """The simulated runs Fig. 5 draws: the first run of every profile, then their second runs."""
+    by_profile: dict[str, list[PlotRun]] = defaultdict(list)
+    for run in runs:
+        if not run.hardware:
+            by_profile[run.name].append(run)
+    shown = [run for rank in range(2) for _, group in sorted(by_profile.items()) for run in group[rank : rank + 1]]
+    return shown[: max(ROOT_HEIGHT_LINES, len(by_profile))]
+
+
 def draw_root_height(runs: list[PlotRun]) -> Figure | None:
-    """Fig. 5 for up to 4 simulated runs; None if every run is on hardware."""
-    simulated = [run for run in runs if not run.hardware]
-    if not simulated:
+    """Fig. 5 (see ``root_height_runs``); None if every run is on hardware."""
+    shown = root_height_runs(runs)
+    if not shown:
         return None
     fig, ax = plt.subplots(figsize=(10, 3.8), layout="constrained")
-    by_profile: dict[str, list[PlotRun]] = defaultdict(list)
-    for run in simulated:
-        by_profile[run.name].append(run)
-    shown = [run for rank in range(2) for _, group in sorted(by_profile.items()) for run in group[rank : rank + 1]]
     plants: dict[str, Profile] = {}
-    for i, run in enumerate(shown[:4]):  # the first run of every profile, then their second runs
+    for i, run in enumerate(shown):
         source = resolve(Spec("run", str(run.path)))
         traj = np.array(_greedy(source.profile, source.learner_state, 0, source.controller_state).trajectory or [])
         ax.plot(traj[:, COLUMN["time"]], traj[:, COLUMN["h"]], color=f"C{i}", label=f"{run.name} {run.path.name}")

@@ -5,6 +5,7 @@ from __future__ import annotations
 import csv
 import shutil
 from collections.abc import Iterator
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -91,6 +92,18 @@ def test_legends_cover_no_data(figures: dict[str, Figure]) -> None:
             box = legend.get_window_extent(renderer)
             for ax in fig.axes:
                 assert not box.overlaps(ax.get_window_extent(renderer)), f"{name}: the legend covers an axes"
+
+
+def test_root_height_draws_every_profile_and_fills_up_to_four_lines(runs: list[plotting.PlotRun]) -> None:
+    def as_profile(run: plotting.PlotRun, name: str) -> plotting.PlotRun:
+        return replace(run, profile=run.profile.model_copy(update={"name": name}))
+
+    five = [as_profile(runs[0], f"p{i}") for i in range(5)]  # five profiles of one run each
+    assert [r.name for r in plotting.root_height_runs(five)] == ["p0", "p1", "p2", "p3", "p4"]
+    two = [as_profile(runs[0], "a"), as_profile(runs[1], "a"), as_profile(runs[2], "a"), as_profile(runs[0], "b")]
+    assert [(r.name, r.path) for r in plotting.root_height_runs(two)] == [
+        ("a", runs[0].path), ("b", runs[0].path), ("a", runs[1].path),
+    ]  # fmt: skip
 
 
 def test_one_nominal_line_per_plant(figures: dict[str, Figure]) -> None:
