@@ -74,6 +74,20 @@ def test_toml_syntax_error_names_the_line(runner: CliRunner, write_profile: Writ
     fails_with(runner, ["show", str(path)], str(path), "TOML syntax error", "line 3")
 
 
+def test_profile_with_a_byte_order_mark_is_read(runner: CliRunner, tmp_path: Path) -> None:
+    path = tmp_path / "notepad.toml"
+    path.write_bytes(b"\xef\xbb\xbf" + IDEAL.encode())
+    result = runner.invoke(app, ["show", str(path)])
+    assert result.exit_code == 0, result.output
+    assert 'plugin = "ideal"' in result.stdout
+
+
+def test_profile_not_utf8_is_named(runner: CliRunner, tmp_path: Path) -> None:
+    path = tmp_path / "latin1.toml"
+    path.write_bytes(IDEAL.encode() + b'description = "caf\xe9"\n')
+    fails_with(runner, ["show", str(path)], str(path), "not UTF-8 text", "save the profile as UTF-8")
+
+
 def test_unknown_key(runner: CliRunner, write_profile: WriteProfile) -> None:
     path = write_profile("bad", IDEAL + "[training]\nstepz = 3\n")
     fails_with(runner, ["show", str(path)], "unknown key 'training.stepz'")
