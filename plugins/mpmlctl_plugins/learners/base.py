@@ -116,9 +116,7 @@ class TileDpgLearner(ABC):
     def _switched(self, h_ref: float, next_h_ref: float) -> bool:
         return self.config.switch_ends_episode and next_h_ref != h_ref
 
-    def act(
-        self, obs: Observation, h_ref: float, u_nominal: FloatArray, rng: np.random.Generator | None
-    ) -> FloatArray:
+    def act(self, obs: Observation, h_ref: float, u_nominal: FloatArray, rng: np.random.Generator | None) -> FloatArray:
         if self._policy is not None:
             if rng is not None:
                 raise RunError("a learner holding an exported policy acts greedily only; train from a run instead")

@@ -46,9 +46,7 @@ class DpgCoreConfig(BaseModel):
     alpha: float = Field(
         0.01, gt=0, description="Advantage learning rate: active weights move by alpha delta (a - mu), 1/V^2."
     )
-    beta_v: float = Field(
-        0.1, gt=0, description="Critic learning rate: traced weights move by beta_v delta e, 1."
-    )
+    beta_v: float = Field(0.1, gt=0, description="Critic learning rate: traced weights move by beta_v delta e, 1.")
     beta_a: float = Field(
         0.01, gt=0, description="Actor learning rate: active weights move by beta_a q(s), V^2/reward."
     )
@@ -255,9 +253,7 @@ class DpgCore:
             )
         tilings = coords[:, -1]
         if n and (tilings.min() < 0 or tilings.max() >= self.coding.tilings):
-            raise RunError(
-                f"learner checkpoint holds tiles of more tilings than this learner's {self.coding.tilings}"
-            )
+            raise RunError(f"learner checkpoint holds tiles of more tilings than this learner's {self.coding.tilings}")
         slots, values = state["trace_slots"], state["trace_values"]
         distinct = np.unique(slots).size == slots.size
         valid = not slots.size or (1 <= slots.min() <= slots.max() <= n and distinct)

@@ -37,8 +37,13 @@ TILE_CODING_KEYS = ("tile_widths", "tile_offsets", "hash_multipliers", "key_mask
 """A policy file with none of these was exported by a learner that is not tile-coded (a third-party plugin)."""
 
 
-def _find_sorted(keys: npt.NDArray[np.uint64], coords: npt.NDArray[np.int32], key_mask: np.uint64,
-                 query_keys: npt.NDArray[np.uint64], query_coords: npt.NDArray[np.int64]) -> SlotArray:
+def _find_sorted(
+    keys: npt.NDArray[np.uint64],
+    coords: npt.NDArray[np.int32],
+    key_mask: np.uint64,
+    query_keys: npt.NDArray[np.uint64],
+    query_coords: npt.NDArray[np.int64],
+) -> SlotArray:
     """Row of each queried tile in the sorted table, -1 when absent; follows probe sequences of collisions."""
     rows = np.full(len(query_keys), -1, dtype=np.intp)
     if not len(keys):

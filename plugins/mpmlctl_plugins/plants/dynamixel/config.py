@@ -32,6 +32,7 @@ def baud_rate_error(rate: int) -> str | None:
         return None
     return f"baud rate {rate} is not a Dynamixel rate; use one of {', '.join(map(str, BAUD_RATES))}"
 
+
 # FACTS section 4 NMPC bounds widened by 0.10 rad: the NMPC may touch its bounds, hardware must not stop.
 MARGIN = 0.10
 Q_MIN: Quad = (-1.57 - MARGIN, -2.53 - MARGIN, -0.61 - MARGIN, -3.00 - MARGIN)
