@@ -397,9 +397,9 @@ def cell(values: list[float], unreached: bool = False) -> Cell:
 
 def ci95_half_width(samples: np.ndarray) -> float:
     """Half width of the 95% confidence interval of the mean (t-distribution), for two or more samples."""
-    from scipy import stats  # imported here: it costs a second at start-up
+    from scipy.special import stdtrit  # the t quantile; scipy.stats would add a second to every eval
 
-    return float(stats.t.ppf(0.975, samples.size - 1) * samples.std(ddof=1) / math.sqrt(samples.size))
+    return float(stdtrit(samples.size - 1, 0.975) * samples.std(ddof=1) / math.sqrt(samples.size))
 
 
 @dataclass

@@ -6,11 +6,12 @@ import os
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 
 from mpmlctl import atomic
 from mpmlctl.episode import EpisodeResult
-from mpmlctl.evaluation import runs_under, save_trajectories, steps_to_learn
+from mpmlctl.evaluation import ci95_half_width, runs_under, save_trajectories, steps_to_learn
 
 
 def pair(step: int, sitting: int, standing: int) -> list[dict[str, Any]]:
@@ -18,6 +19,13 @@ def pair(step: int, sitting: int, standing: int) -> list[dict[str, Any]]:
         {"step": step, "pose": "sitting", "switches": sitting},
         {"step": step, "pose": "standing", "switches": standing},
     ]
+
+
+def test_ci95_half_width_uses_the_t_quantile_of_the_sample_size() -> None:
+    # t_0.975 with 1 and 4 degrees of freedom: 12.7062 and 2.7764 (any table of Student's t)
+    assert ci95_half_width(np.array([0.0, 2.0])) == pytest.approx(12.7062, abs=1e-4)
+    samples = np.array([1.0, 2.0, 3.0, 4.0, 5.0])  # standard deviation sqrt(2.5)
+    assert ci95_half_width(samples) == pytest.approx(2.7764 * np.sqrt(2.5 / 5), abs=1e-4)
 
 
 def test_the_first_pair_with_three_squats_in_both_episodes_counts() -> None:
