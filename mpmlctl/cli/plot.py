@@ -52,19 +52,18 @@ def plot_command(
     hardware = [str(r.path) for r in chosen if r.hardware]
     if hardware:
         console.print(f"hardware runs appear in the learning curves only (never re-run): {', '.join(hardware)}")
+    drawn = []  # every figure is drawn before any is written: a run that fails half-way writes nothing
     for name, (draw, missing) in plotting.FIGURES.items():
         with console.status(f"drawing {name}"):
-            fig = draw(chosen)
+            drawn.append((name, draw(chosen), missing))
+    with console.status("drawing sample_efficiency.png"):
+        efficiency = plotting.draw_sample_efficiency(chosen, references)
+    drawn.append(("sample_efficiency.png", efficiency, "no run has a test pair yet"))
+    for name, fig, missing in drawn:
         if fig is None:
             console.print(f"{name}: not drawn, {missing}")
         else:
             console.print(f"wrote {plotting.save_figure(fig, out / name)}")
-    with console.status("drawing sample_efficiency.png"):
-        fig = plotting.draw_sample_efficiency(chosen, references)
-    if fig is None:
-        console.print("sample_efficiency.png: not drawn, no run has a test pair yet")
-    else:
-        console.print(f"wrote {plotting.save_figure(fig, out / 'sample_efficiency.png')}")
 
 
 def _unfinished_notes(runs: list[plotting.PlotRun]) -> list[str]:

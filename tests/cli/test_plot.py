@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import shutil
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -22,6 +23,15 @@ def test_an_output_folder_that_cannot_be_made(refused: Refused, fast_runs: Path,
     a_file.write_text("")
     refused(["plot", str(fast_runs), "-o", str(a_file)], "is a file, not a folder")
     assert list(tmp_path.iterdir()) == [a_file]
+
+
+def test_a_damaged_checkpoint_writes_no_figure(refused: Refused, fast_runs: Path, tmp_path: Path) -> None:
+    runs = tmp_path / "runs"
+    shutil.copytree(fast_runs, runs)
+    damaged = sorted(runs.glob("*/*/final/metrics.csv"))[0]
+    damaged.write_text(damaged.read_text()[:100])
+    refused(["plot", str(runs), "-o", str(tmp_path / "figs")], "metrics.csv is corrupted or truncated")
+    assert not (tmp_path / "figs").exists() or not list((tmp_path / "figs").iterdir())
 
 
 def test_a_hardware_run_alone_gives_learning_curves_without_a_plant(
