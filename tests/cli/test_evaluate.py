@@ -291,3 +291,18 @@ def test_per_run_view_gives_each_runs_squats_and_its_steps_to_three_squats(
         runner.invoke(app, ["eval", str(tmp_path), str(fast_runs), "--per-run", "--jobs", "1"]).stdout.split()
     )
     assert "│ 333 │ 1/1 │" in text and "│ never │ 0/2 │" in text
+
+
+def test_a_damaged_final_checkpoint_names_its_repair_but_never_for_a_robot(
+    refused: Refused, tmp_path: Path, hardware_run: MakeRun, fast_runs: Path
+) -> None:
+    runs = tmp_path / "runs"
+    shutil.copytree(fast_runs, runs)
+    robot = hardware_run(tmp_path / "robot")
+    for run in (next(runs.glob("*/*")), robot):
+        table = run / "final" / "metrics.csv"
+        table.write_text(table.read_text()[:40])
+    line = refused(["eval", str(next(runs.glob("*/*")))], "corrupted or truncated")
+    assert f"'mpmlctl train --resume {next(runs.glob('*/*'))}' writes it again" in line
+    line = refused(["eval", str(robot)], "corrupted or truncated")
+    assert "--resume" not in line

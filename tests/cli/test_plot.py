@@ -30,7 +30,7 @@ def test_a_damaged_checkpoint_writes_no_figure(refused: Refused, fast_runs: Path
     shutil.copytree(fast_runs, runs)
     damaged = sorted(runs.glob("*/*/final/metrics.csv"))[0]
     damaged.write_text(damaged.read_text()[:100])
-    refused(["plot", str(runs), "-o", str(tmp_path / "figs")], "metrics.csv is corrupted or truncated")
+    refused(["plot", str(runs), "-o", str(tmp_path / "figs")], "metrics.csv is corrupted or truncated", "--resume")
     assert not (tmp_path / "figs").exists() or not list((tmp_path / "figs").iterdir())
 
 
