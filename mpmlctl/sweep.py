@@ -26,6 +26,8 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
+from pydantic import BaseModel, ValidationError
+
 from mpmlctl.atomic import write_text
 from mpmlctl.errors import ConfigError, RunError
 from mpmlctl.profiles import PluginSection, Profile, apply_overrides, parse_override, profile_from_dict
@@ -180,12 +182,7 @@ class Sweep:
         profiles = {self.profile_path(c): cell_profile(self.base, c, self.overrides).to_toml() for c in points}
         wanted = self.manifest()
         if self.manifest_path.is_file():
-            found = json.loads(self.manifest_path.read_text(encoding="utf-8"))
-            if found.get("format") != FORMAT:
-                raise ConfigError(
-                    f"{self.folder} holds a sweep of another mpmlctl version (format {found.get('format')},"
-                    f" this one writes {FORMAT}); choose another --out"
-                )
+            found = load_sweep(self.folder)
             if same_sweep_keys(found) != same_sweep_keys(wanted):
                 raise ConfigError(
                     f"{self.folder} holds a different sweep (profile, grid, seeds or --set differ);"
@@ -315,11 +312,46 @@ def load_status(folder: Path) -> dict[str, dict[str, Any]]:
     return data if isinstance(data, dict) else {}
 
 
+class _ManifestCell(BaseModel):
+    profile: str
+    seed: int
+    overrides: list[str]
+
+
+class _Manifest(BaseModel):
+    """The keys of sweep.json that are read back (``Sweep.manifest`` writes more)."""
+
+    base: dict[str, Any]
+    steps: int
+    cells: list[_ManifestCell]
+
+
 def load_sweep(folder: Path) -> dict[str, Any]:
     path = folder / "sweep.json"
     if not path.is_file():
         raise RunError(f"'{folder}' is not a sweep folder (no sweep.json); give a folder made by 'mpmlctl sweep'")
-    data: dict[str, Any] = json.loads(path.read_text(encoding="utf-8"))
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+        if not isinstance(data, dict):
+            raise ValueError("not a JSON object")
+    except (OSError, ValueError) as exc:  # json's and unicode's decode errors are ValueErrors
+        raise RunError(
+            f"{path}: unreadable sweep manifest ({exc}); put the original back, or choose another --out"
+        ) from exc
+    if data.get("format") != FORMAT:
+        raise RunError(
+            f"{folder} holds a sweep of another mpmlctl version (format {data.get('format')},"
+            f" this one writes {FORMAT}); use that version, or choose another --out"
+        )
+    try:
+        _Manifest.model_validate(data)
+    except ValidationError as exc:
+        first = exc.errors()[0]
+        where = ".".join(map(str, first["loc"]))
+        raise RunError(
+            f"{path}: unreadable sweep manifest ({where}: {first['msg']});"
+            " put the original back, or choose another --out"
+        ) from None
     return data
 
 

@@ -359,6 +359,28 @@ def test_different_grid_in_same_folder_is_refused(local_sweep: Path, runner: Cli
     assert result.exit_code == 2 and "holds a different sweep" in result.stderr
 
 
+@pytest.mark.parametrize(
+    ("manifest", "named"),
+    [
+        ("{", "unreadable sweep manifest (Expecting"),
+        ("[]", "not a JSON object"),
+        (json.dumps({"format": sweep_module.FORMAT}), "base: Field required"),
+    ],
+)
+def test_a_damaged_manifest_is_named_and_nothing_is_written(
+    local_sweep: Path, tmp_path: Path, runner: CliRunner, manifest: str, named: str
+) -> None:
+    folder = tmp_path / "sw"
+    folder.mkdir()
+    (folder / "sweep.json").write_text(manifest)
+    for args in (["--summary", str(folder)], ["-p", str(local_sweep.parent / "base.toml"), "--out", str(folder)]):
+        result = runner.invoke(app, ["sweep", *args])
+        assert result.exit_code == 2, result.output
+        assert named in result.stderr and "put the original back" in result.stderr, result.stderr
+        assert len(result.stderr.strip().splitlines()) == 1
+        assert [p.name for p in folder.iterdir()] == ["sweep.json"]
+
+
 def test_a_bad_grid_value_is_named_and_a_refused_sweep_leaves_nothing(
     local_sweep: Path, tmp_path: Path, runner: CliRunner, monkeypatch: pytest.MonkeyPatch
 ) -> None:
