@@ -17,8 +17,8 @@ from matplotlib.figure import Figure
 
 from mpmlctl.evaluation import Cell as Stat
 from mpmlctl.evaluation import cell as stat
+from mpmlctl.evaluation import last_checkpoint
 from mpmlctl.plotting import count_axis, save_figure
-from mpmlctl.runs import read_csv
 from mpmlctl.sweep import SIGMA_KEY, load_status, load_sweep
 
 
@@ -56,7 +56,7 @@ def summarize(folder: Path) -> list[GridPoint]:
         for c in cells:
             run = folder / "runs" / profile / f"s{c['seed']}"
             if (run / "final" / "meta.json").is_file():
-                rows = read_csv(run / "final" / "episodes.csv")
+                rows = last_checkpoint(run, arrays=False)[0].episode_rows  # the final one, checksums verified
                 falls.append(float(sum(int(r["falls"]) for r in rows)))
                 violations.append(float(sum(int(r["violations"]) for r in rows)))
                 steps.append(float(rows[-1]["step"]) if rows else 0.0)

@@ -153,6 +153,19 @@ def test_a_summary_of_a_sweep_with_no_cell_done_shows_no_numbers(
     assert rows and all("nan" not in row and row.rstrip("│ ").endswith("-") for row in rows), result.stdout
 
 
+def test_a_summary_refuses_a_damaged_table_and_names_its_repair(
+    local_sweep: Path, tmp_path: Path, runner: CliRunner
+) -> None:
+    damaged = tmp_path / "sw"
+    shutil.copytree(local_sweep, damaged)
+    table = sorted(damaged.glob("runs/*/s0/final/episodes.csv"))[0]
+    table.write_text(table.read_text()[:60])
+    result = runner.invoke(app, ["sweep", "--summary", str(damaged)])
+    assert result.exit_code == 2, result.output
+    assert "episodes.csv is corrupted or truncated" in result.stderr
+    assert f"'mpmlctl train --resume {table.parent.parent}' writes it again" in result.stderr
+
+
 def test_one_summary_over_several_sweep_folders(local_sweep: Path, tmp_path: Path, runner: CliRunner) -> None:
     """Fig. 4's cells run as several sweeps (one per stage or learner) and are shown as one grid."""
     other = tmp_path / "other"
