@@ -267,12 +267,16 @@ def last_checkpoint(path: Path, *, arrays: bool = True) -> tuple[Checkpoint, int
     ``arrays``: as in ``load_checkpoint``."""
     finished = (path / "final").is_dir()
     run = RunFolder(path)
-    try:
-        ckpt = load_checkpoint(path / "final", arrays=arrays) if finished else run.latest_checkpoint(arrays=arrays)
-    except RunError as exc:
-        if not finished or is_hardware(run.profile()):  # resuming would connect to the robot: no hint
-            raise
-        raise RunError(f"{exc}; 'mpmlctl train --resume {path}' writes it again from the newest checkpoint") from None
+    if not finished:
+        ckpt = run.latest_checkpoint(arrays=arrays)  # names its own repair when damaged
+    else:
+        try:
+            ckpt = load_checkpoint(path / "final", arrays=arrays)
+        except RunError as exc:
+            if is_hardware(run.profile()):  # resuming would connect to the robot: no hint
+                raise
+            hint = f"'mpmlctl train --resume {path}' writes it again from the newest checkpoint"
+            raise RunError(f"{exc}; {hint}") from None
     if ckpt is None or not ckpt.metrics:
         raise RunError(f"run '{path}' has no completed test episode yet; train it longer (or resume it) first")
     return ckpt, None if finished else ckpt.steps
