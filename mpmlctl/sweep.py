@@ -26,7 +26,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
-from pydantic import BaseModel, ValidationError
+from pydantic import BaseModel, TypeAdapter, ValidationError
 
 from mpmlctl.atomic import write_text
 from mpmlctl.errors import ConfigError, RunError
@@ -193,11 +193,11 @@ class Sweep:
                     f"{self.folder} holds a sweep of {found['steps']} steps per cell; --steps can extend it"
                     f" but not shorten it: give --steps {found['steps']} or more"
                 )
+        self.status = load_status(self.folder)
         (self.folder / "profiles").mkdir(parents=True, exist_ok=True)
         for path, text in profiles.items():
             write_text(path, text)
         write_text(self.manifest_path, json.dumps(wanted, indent=2))
-        self.status = load_status(self.folder)
 
     def done(self, cell: Cell) -> bool:
         """Its final checkpoint holds this sweep's steps (fewer: the sweep was extended since).
@@ -301,15 +301,35 @@ def same_sweep_keys(manifest: dict[str, Any]) -> dict[str, Any]:
     return keys
 
 
+class _CellStatus(BaseModel):
+    attempts: int = 0
+    state: str
+    error: str = ""
+
+
+_STATUS = TypeAdapter(dict[str, _CellStatus])
+
+
 def load_status(folder: Path) -> dict[str, dict[str, Any]]:
+    """Per cell: its state, attempts and last error. Only a record: which cells are done is read from their
+    checkpoints, so a damaged file can be deleted and loses no result."""
     path = folder / "status.json"
     if not path.is_file():
         return {}
     try:
-        data = json.loads(path.read_text(encoding="utf-8"))
-    except (OSError, json.JSONDecodeError) as exc:
-        raise RunError(f"{path}: unreadable sweep status ({exc})") from exc
-    return data if isinstance(data, dict) else {}
+        status = _STATUS.validate_json(path.read_bytes())
+    except (OSError, ValidationError) as exc:
+        why = str(exc) if isinstance(exc, OSError) else _first_error(exc)
+        raise RunError(
+            f"{path}: unreadable sweep status ({why}); delete it (the cells' checkpoints say which are done)"
+        ) from None
+    return {name: entry.model_dump() for name, entry in status.items()}
+
+
+def _first_error(exc: ValidationError) -> str:
+    first = exc.errors()[0]
+    where = ".".join(map(str, first["loc"]))
+    return f"{where}: {first['msg']}" if where else first["msg"]
 
 
 class _ManifestCell(BaseModel):
@@ -346,11 +366,8 @@ def load_sweep(folder: Path) -> dict[str, Any]:
     try:
         _Manifest.model_validate(data)
     except ValidationError as exc:
-        first = exc.errors()[0]
-        where = ".".join(map(str, first["loc"]))
         raise RunError(
-            f"{path}: unreadable sweep manifest ({where}: {first['msg']});"
-            " put the original back, or choose another --out"
+            f"{path}: unreadable sweep manifest ({_first_error(exc)}); put the original back, or choose another --out"
         ) from None
     return data
 

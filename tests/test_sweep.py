@@ -394,6 +394,30 @@ def test_a_damaged_manifest_is_named_and_nothing_is_written(
         assert [p.name for p in folder.iterdir()] == ["sweep.json"]
 
 
+@pytest.mark.parametrize(
+    ("status", "named"),
+    [("{", "Invalid JSON"), ("[]", "Input should be an object"), ('{"a/s0": "done"}', "a/s0: Input should be")],
+)
+def test_a_damaged_status_is_named_and_deleting_it_loses_no_cell(
+    local_sweep: Path, tmp_path: Path, runner: CliRunner, status: str, named: str
+) -> None:
+    folder = tmp_path / "sw"
+    shutil.copytree(local_sweep, folder)
+    (folder / "status.json").write_text(status)
+    before = {p: p.stat().st_mtime_ns for p in folder.rglob("*")}
+    again = ["-p", str(local_sweep.parent / "base.toml"), *GRID, "--out", str(folder)]
+    for args in (["--summary", str(folder)], again):
+        result = runner.invoke(app, ["sweep", *args])
+        assert result.exit_code == 2, result.output
+        assert named in result.stderr and "unreadable sweep status" in result.stderr, result.stderr
+        assert "delete it" in result.stderr and len(result.stderr.strip().splitlines()) == 1
+    assert before == {p: p.stat().st_mtime_ns for p in folder.rglob("*")}
+    (folder / "status.json").unlink()
+    result = runner.invoke(app, ["sweep", *again])
+    assert result.exit_code == 0, result.output
+    assert "cells 8/8 done" in result.output
+
+
 def test_a_bad_grid_value_is_named_and_a_refused_sweep_leaves_nothing(
     local_sweep: Path, tmp_path: Path, runner: CliRunner, monkeypatch: pytest.MonkeyPatch
 ) -> None:
