@@ -95,7 +95,8 @@ def draw_figure(points: list[GridPoint]) -> Figure:
             ax.fill_between(sigma, np.maximum(mean - half, 0), mean + half, color=f"C{i}", alpha=0.2, linewidth=0)
     for ax, label in zip(axes, ("falls", "NMPC constraint violations"), strict=True):
         ax.set_xscale("log")
-        ax.set_ylabel(f"{label} (count,\nsum over learning episodes)", fontsize=9)
+        ax.set_yscale("symlog", linthresh=1.0)  # 0, 13 and 50,000 violations per run all show; linear below 1
+        ax.set_ylabel(f"{label} (count, sum over\nlearning episodes; log above 1)", fontsize=9)
         count_axis(ax)
         ax.grid(alpha=0.3, which="both")
     if axes[0].lines:

@@ -60,6 +60,18 @@ def test_count_axes_do_not_go_below_zero(drawn: list[Figure]) -> None:
         assert "count" in ax.get_ylabel()
 
 
+def test_counts_orders_of_magnitude_apart_all_show(drawn: list[Figure]) -> None:
+    """Fig. 4 at 10^6 steps: 13 violations per run at sigma 0.1 beside 50,000 at 0.25, and none below
+    (drawn here on the falls panel, which has the same axis)."""
+    counts = {0.05: [0.0, 0.0], 0.1: [13.0, 13.0], 0.25: [5e4, 5e4]}
+    fig = draw([point("mpml", sigma, per_run) for sigma, per_run in counts.items()], drawn)
+    ax = fig.axes[0]
+    bottom, top = (ax.transData.transform((0.1, y))[1] for y in ax.get_ylim())
+    at = [ax.transData.transform((x, y))[1] for x, y in ax.lines[0].get_xydata()]
+    assert at[0] == pytest.approx(bottom) and at[2] <= top
+    assert (at[1] - bottom) / (top - bottom) > 0.2  # on a linear axis: 0.03 % of its height
+
+
 def test_the_legend_covers_no_data(drawn: list[Figure]) -> None:
     fig = draw([point("cal", 0.005, [3.0, 5.0]), point("cal", 0.1, [9.0, 12.0]), point("mpml", 0.1, [0.0, 1.0])], drawn)
     renderer = fig.canvas.get_renderer()  # type: ignore[attr-defined]
