@@ -7,8 +7,9 @@ profile names it (or when ``mpmlctl plugins`` checks its status).
 from __future__ import annotations
 
 import difflib
+import functools
 import inspect
-from collections.abc import Iterator
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass
 from importlib.metadata import EntryPoint, entry_points
 from typing import TYPE_CHECKING, Any, Literal, get_args
@@ -49,8 +50,18 @@ class PluginStatus:
 
 
 def available(group: Group) -> dict[str, EntryPoint]:
-    """Entry points of ``group`` by name, without importing anything."""
-    return {ep.name: ep for ep in entry_points(group=entry_point_group(group))}
+    """Entry points of ``group`` by name, without importing anything.
+
+    Read once per process: a read scans every installed distribution (about 7 ms), and ``eval`` asks three
+    times per run. A plugin installed while a process runs is seen by the next one.
+    """
+    return dict(_scan(entry_points, group))
+
+
+@functools.cache
+def _scan(source: Callable[..., Iterable[EntryPoint]], group: Group) -> tuple[tuple[str, EntryPoint], ...]:
+    """Keyed by the ``entry_points`` function too, so that a test's replacement of it is read afresh."""
+    return tuple((ep.name, ep) for ep in source(group=entry_point_group(group)))
 
 
 def _models(annotation: object) -> Iterator[type[BaseModel]]:
