@@ -13,10 +13,10 @@ import os
 import tomllib
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
-from typing import Any, TypeVar
+from typing import Any, Literal, TypeVar
 
 import tomli_w
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
 from mpmlctl.errors import ConfigError
 from mpmlctl.plugin_errors import plugin_call
@@ -42,6 +42,18 @@ class TrainingConfig(BaseModel):
         description="Learning episodes between checkpoints (a checkpoint is also written at the end); a"
         " checkpoint slower than 0.1 s is written less often, at most 5 % of the training time.",
     )
+    keep_checkpoints: int | Literal["all"] = Field(
+        2,
+        description="Checkpoints kept in a run's checkpoints/ folder, the newest; \"all\" keeps the policy's"
+        " history for later study (each is the size of the learner's state, up to tens of MB).",
+    )
+
+    @field_validator("keep_checkpoints", mode="before")
+    @classmethod
+    def _count_or_all(cls, value: object) -> object:
+        if value == "all" or (type(value) is int and value >= 1):
+            return value
+        raise ValueError('expected a count of 1 or more, or "all"')
 
 
 class PluginSection(BaseModel):
@@ -260,7 +272,10 @@ def _validation_message(where: str, exc: ValidationError, overridden: set[str], 
     if err["type"] == "extra_forbidden":
         return f"{where}: unknown key '{key}'{via}; remove it or check the spelling ('mpmlctl show' lists the keys)"
     found = err.get("input")
-    problem = "must be finite" if _is_non_finite(found) else err["msg"]
+    if _is_non_finite(found):
+        problem = "must be finite"
+    else:  # a validator's own words, without pydantic's "Value error, " in front
+        problem = str(err["ctx"]["error"]) if err["type"] == "value_error" else err["msg"]
     return f"{where}: key '{key}'{via}: {problem}, found {found!r}"
 
 

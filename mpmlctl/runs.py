@@ -418,9 +418,15 @@ class RunFolder:
         return records
 
     def save_checkpoint(
-        self, ckpt: Checkpoint, metric_columns: list[str], episode_columns: list[str], name: str | None = None
+        self,
+        ckpt: Checkpoint,
+        metric_columns: list[str],
+        episode_columns: list[str],
+        name: str | None = None,
+        keep: int | None = KEEP_CHECKPOINTS,
     ) -> Path:
-        """Write a checkpoint folder atomically (staged, then renamed) and prune old ones.
+        """Write a checkpoint folder atomically (staged, then renamed) and prune all but the newest ``keep``
+        (None: keep all).
 
         A numbered checkpoint first appends the new rows to the run's CSVs and records the prefix it
         covers; ``final`` holds copies of both, so that it can be read on its own.
@@ -460,8 +466,8 @@ class RunFolder:
         except BaseException:
             shutil.rmtree(staging, ignore_errors=True)  # gives back the space a full disk needs
             raise
-        if name != "final":
-            for old in sorted(p for p in self.checkpoints.iterdir() if not p.name.startswith("."))[:-KEEP_CHECKPOINTS]:
+        if name != "final" and keep is not None:
+            for old in sorted(p for p in self.checkpoints.iterdir() if not p.name.startswith("."))[:-keep]:
                 shutil.rmtree(old, ignore_errors=True)
         return final
 

@@ -191,7 +191,8 @@ class Trainer:
         self.tally = (0, 0, 0)
 
     def save(self, ckpt: Checkpoint, name: str | None = None) -> Path:
-        return self.run.save_checkpoint(ckpt, METRIC_COLUMNS, EPISODE_COLUMNS, name)
+        keep = self.profile.training.keep_checkpoints
+        return self.run.save_checkpoint(ckpt, METRIC_COLUMNS, EPISODE_COLUMNS, name, None if keep == "all" else keep)
 
     # -- the protocol ----------------------------------------------------------------------------
     def test_pair(self) -> Steps[list[dict[str, Any]]]:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import re
 import subprocess
 import sys
 import types
@@ -107,6 +108,15 @@ def test_task_settings_must_be_finite(key: str) -> None:
 )
 def test_task_settings_are_bounded(key: str, value: float, bound: str) -> None:
     assert bound in refused({"plant": {"plugin": "ideal"}, "task": {key: value}})
+
+
+@pytest.mark.parametrize("value", ["0", "-1", "1.5", "true", "some", '"ALL"'])
+def test_kept_checkpoints_are_a_count_or_all_and_a_bad_value_says_so(value: str) -> None:
+    expected = "key 'training.keep_checkpoints' (from --set): expected a count of 1 or more, or \"all\", found"
+    with pytest.raises(ConfigError, match=re.escape(expected)):
+        load_profile("sim-mpml", [f"training.keep_checkpoints={value}"])
+    assert load_profile("sim-mpml", ["training.keep_checkpoints=all"]).training.keep_checkpoints == "all"
+    assert load_profile("sim-mpml", ["training.keep_checkpoints=5"]).training.keep_checkpoints == 5
 
 
 def short_form_profiles() -> list[tuple[str, str]]:

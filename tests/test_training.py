@@ -74,6 +74,21 @@ def test_run_folder_holds_profile_metrics_and_final_state(
         np.load(npz, allow_pickle=False)
 
 
+def test_a_run_keeps_its_newest_checkpoints_or_all_of_them(
+    runner: CliRunner, fast_profile: Path, tmp_path: Path
+) -> None:
+    def kept(out: str, *extra: str) -> tuple[Path, list[str]]:
+        checkpoints = train(runner, fast_profile, tmp_path / out, *extra) / "checkpoints"
+        return checkpoints, sorted(p.name for p in checkpoints.iterdir())
+
+    folder, every = kept("all", "--set", "training.keep_checkpoints=all")  # a seed writes the same ones
+    assert len(every) >= 5 and every[-1] == f"{STEPS:09d}"
+    assert kept("default")[1] == every[-2:]
+    assert kept("three", "--set", "training.keep_checkpoints=3")[1] == every[-3:]
+    for name in every:  # each one verified and readable on its own, as a later study reads it
+        assert load_checkpoint(folder / name).steps == int(name)
+
+
 def test_same_seed_same_run(runner: CliRunner, fast_profile: Path, tmp_path: Path) -> None:
     a, metrics_a = final_state(train(runner, fast_profile, tmp_path / "a"))
     b, metrics_b = final_state(train(runner, fast_profile, tmp_path / "b"))
