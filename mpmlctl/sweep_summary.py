@@ -14,6 +14,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 from matplotlib.figure import Figure
+from matplotlib.ticker import StrMethodFormatter
 
 from mpmlctl.evaluation import Cell as Stat
 from mpmlctl.evaluation import cell as stat
@@ -96,6 +97,7 @@ def draw_figure(points: list[GridPoint]) -> Figure:
     for ax, label in zip(axes, ("falls", "NMPC constraint violations"), strict=True):
         ax.set_xscale("log")
         ax.set_yscale("symlog", linthresh=1.0)  # 0, 13 and 50,000 violations per run all show; linear below 1
+        ax.yaxis.set_major_formatter(StrMethodFormatter("{x:,.0f}"))  # counts read 0, 1, 10, 1,000, not 10^0
         ax.set_ylabel(f"{label} (count, sum over\nlearning episodes; log above 1)", fontsize=9)
         count_axis(ax)
         ax.grid(alpha=0.3, which="both")

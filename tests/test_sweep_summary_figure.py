@@ -92,3 +92,10 @@ def test_a_grid_point_without_a_finished_seed_is_left_out(drawn: list[Figure]) -
     fig = draw([point("cal", 0.005, [1.0]), point("cal", 0.1, [])], drawn)
     (line, *_) = fig.axes[0].lines
     assert list(line.get_xdata()) == [0.005]
+
+
+def test_count_axes_read_as_plain_counts(drawn: list[Figure]) -> None:
+    counts = {0.05: [0.0, 0.0], 0.1: [13.0, 13.0], 0.25: [5e4, 5e4]}
+    fig = draw([point("mpml", sigma, per_run) for sigma, per_run in counts.items()], drawn)
+    labels = [t.get_text() for t in fig.axes[0].get_yticklabels()]
+    assert labels == ["0", "1", "10", "100", "1,000", "10,000"]
