@@ -29,6 +29,10 @@ TOP_LEVEL = ("description", *SECTIONS, "task", "training")
 M = TypeVar("M", bound=BaseModel)
 
 
+KEEP_CHECKPOINTS = 2
+"""Numbered checkpoints a run keeps unless its profile says otherwise (the newest)."""
+
+
 class TrainingConfig(BaseModel):
     model_config = ConfigDict(frozen=True, extra="forbid")
 
@@ -43,7 +47,7 @@ class TrainingConfig(BaseModel):
         " checkpoint slower than 0.1 s is written less often, at most 5 % of the training time.",
     )
     keep_checkpoints: int | Literal["all"] = Field(
-        2,
+        KEEP_CHECKPOINTS,
         description="Checkpoints kept in a run's checkpoints/ folder, the newest; \"all\" keeps the policy's"
         " history for later study (each is the size of the learner's state, up to tens of MB).",
     )

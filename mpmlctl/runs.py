@@ -46,7 +46,7 @@ import numpy as np
 from mpmlctl import atomic
 from mpmlctl.contracts import State
 from mpmlctl.errors import HardwareError, MpmlError, RunError
-from mpmlctl.profiles import Profile, profile_from_dict
+from mpmlctl.profiles import KEEP_CHECKPOINTS, Profile, profile_from_dict
 
 FORMAT = 2
 """2: checksums of run.json, profile.toml and checkpoint metadata, and the run lock."""
@@ -58,7 +58,6 @@ LOCK_FILE = "run.lock"
 DISK_FULL = frozenset({errno.ENOSPC, errno.EDQUOT})
 MIN_FREE_BYTES = 200 * 2**20
 """A 10^6-step run with its checkpoints stays well below this."""
-KEEP_CHECKPOINTS = 2
 PACKAGES = ("mpmlctl", "numpy", "casadi", "pybullet", "pydantic", "typer")
 
 
