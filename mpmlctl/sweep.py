@@ -319,14 +319,14 @@ def load_status(folder: Path) -> dict[str, dict[str, Any]]:
     try:
         status = _STATUS.validate_json(path.read_bytes())
     except (OSError, ValidationError) as exc:
-        why = str(exc) if isinstance(exc, OSError) else _first_error(exc)
+        why = str(exc) if isinstance(exc, OSError) else first_error(exc)
         raise RunError(
             f"{path}: unreadable sweep status ({why}); delete it (the cells' checkpoints say which are done)"
         ) from None
     return {name: entry.model_dump() for name, entry in status.items()}
 
 
-def _first_error(exc: ValidationError) -> str:
+def first_error(exc: ValidationError) -> str:
     first = exc.errors()[0]
     where = ".".join(map(str, first["loc"]))
     return f"{where}: {first['msg']}" if where else first["msg"]
@@ -367,7 +367,7 @@ def load_sweep(folder: Path) -> dict[str, Any]:
         _Manifest.model_validate(data)
     except ValidationError as exc:
         raise RunError(
-            f"{path}: unreadable sweep manifest ({_first_error(exc)}); put the original back, or choose another --out"
+            f"{path}: unreadable sweep manifest ({first_error(exc)}); put the original back, or choose another --out"
         ) from None
     return data
 

@@ -6,7 +6,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Annotated, Any
 
 import matplotlib
 
@@ -15,12 +15,16 @@ import matplotlib.pyplot as plt
 import numpy as np
 from matplotlib.figure import Figure
 from matplotlib.ticker import StrMethodFormatter
+from pydantic import BaseModel, Field, NonNegativeInt, TypeAdapter, ValidationError
 
+from mpmlctl.errors import RunError
 from mpmlctl.evaluation import Cell as Stat
 from mpmlctl.evaluation import cell as stat
 from mpmlctl.evaluation import last_checkpoint
 from mpmlctl.plotting import count_axis, save_figure
-from mpmlctl.sweep import SIGMA_KEY, load_status, load_sweep
+from mpmlctl.sweep import SIGMA_KEY, first_error, load_status, load_sweep
+
+SAVE_HINT = "save it again with 'mpmlctl sweep --summary DIR --json > FILE'"
 
 
 @dataclass
@@ -70,6 +74,63 @@ def summarize(folder: Path) -> list[GridPoint]:
             GridPoint(profile, values, len(falls), failed, stat(falls), stat(violations), stat(steps), per_run)
         )
     return points
+
+
+Count = Annotated[float, Field(ge=0, allow_inf_nan=False)]
+
+
+class _SavedRuns(BaseModel):
+    falls: list[Count]
+    violations: list[Count]
+    steps: list[Count]
+
+
+class _SavedPoint(BaseModel):
+    """One grid point of ``mpmlctl sweep --summary DIR --json``, as read back."""
+
+    profile: str
+    values: dict[str, str]
+    seeds_done: NonNegativeInt
+    seeds_failed: NonNegativeInt
+    falls: float | None
+    violations: float | None
+    per_run: _SavedRuns
+
+
+_SAVED = TypeAdapter(list[_SavedPoint])
+
+
+def load_saved(path: Path) -> list[GridPoint]:
+    """The grid points of a saved summary: each run's own sums, so that the table and the figure can be made
+    again after the run folders are gone. Its means must be the means of its runs, or the file was edited."""
+    try:
+        saved = _SAVED.validate_json(path.read_bytes())
+    except (OSError, ValidationError) as exc:
+        why = str(exc) if isinstance(exc, OSError) else first_error(exc)
+        raise RunError(f"{path}: not a saved sweep summary ({why}); {SAVE_HINT}") from None
+    points = []
+    for s in saved:
+        runs = s.per_run.model_dump()
+        for measure, mean in (("falls", s.falls), ("violations", s.violations), ("steps", None)):
+            if len(runs[measure]) != s.seeds_done:
+                raise RunError(
+                    f"{path}: grid point '{s.profile}' has {len(runs[measure])} runs of {measure} for its"
+                    f" {s.seeds_done} seeds done; {SAVE_HINT}"
+                )
+            if measure != "steps" and not _agrees(mean, stat(runs[measure]).mean):
+                raise RunError(
+                    f"{path}: grid point '{s.profile}': its mean {measure} ({mean}) is not the mean of its runs"
+                    f" (the file was edited); {SAVE_HINT}"
+                )
+        falls, violations, steps = (stat(runs[m]) for m in ("falls", "violations", "steps"))
+        points.append(GridPoint(s.profile, s.values, s.seeds_done, s.seeds_failed, falls, violations, steps, runs))
+    return points
+
+
+def _agrees(saved: float | None, runs: float) -> bool:
+    if saved is None:  # --json writes null for no data
+        return math.isnan(runs)
+    return math.isclose(saved, runs, rel_tol=1e-9, abs_tol=1e-9)
 
 
 def figure(points: list[GridPoint], path: Path) -> Path:

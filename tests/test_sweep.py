@@ -183,6 +183,52 @@ def test_one_summary_over_several_sweep_folders(local_sweep: Path, tmp_path: Pat
     assert stray.exit_code == 2 and "--figure goes with --summary" in stray.stderr
 
 
+def test_a_saved_summary_makes_the_same_table_and_figure(local_sweep: Path, tmp_path: Path, runner: CliRunner) -> None:
+    """Fig. 4's parts are summarized into files that outlive their run folders and are drawn from them."""
+    saved = tmp_path / "part.json"
+    from_folder = runner.invoke(
+        app, ["sweep", "--summary", str(local_sweep), "--json", "--figure", str(tmp_path / "a.png")]
+    )
+    saved.write_text(from_folder.stdout)
+    from_file = runner.invoke(app, ["sweep", "--summary", str(saved), "--json", "--figure", str(tmp_path / "b.png")])
+    assert from_file.exit_code == 0, from_file.output
+    assert json.loads(from_file.stdout) == json.loads(from_folder.stdout)
+    assert (tmp_path / "a.png").read_bytes() == (tmp_path / "b.png").read_bytes()
+    mixed = runner.invoke(app, ["sweep", "--summary", str(saved), "--summary", str(local_sweep)])
+    assert mixed.exit_code == 0, mixed.output
+    assert (tmp_path / "safety.png").is_file()  # beside the first saved summary
+    assert f"mpmlctl eval {local_sweep / 'runs'}" in " ".join(mixed.stdout.split())
+    table = runner.invoke(app, ["sweep", "--summary", str(saved)])
+    assert table.exit_code == 0 and "Table I" not in table.stdout  # no runs left to evaluate
+
+
+def test_a_damaged_saved_summary_is_refused_and_names_its_repair(
+    local_sweep: Path, tmp_path: Path, runner: CliRunner
+) -> None:
+    text = runner.invoke(app, ["sweep", "--summary", str(local_sweep), "--json"]).stdout
+    edited_mean = json.loads(text)
+    edited_mean[0]["falls"] = edited_mean[0]["falls"] + 1
+    lost_run = json.loads(text)
+    lost_run[1]["per_run"]["violations"].pop()
+    negative = json.loads(text)
+    negative[2]["per_run"]["steps"][0] = -5
+    damaged = {
+        "truncated": (text[: len(text) // 2], "not a saved sweep summary"),
+        "edited": (json.dumps(edited_mean), "its mean falls ("),
+        "lost": (json.dumps(lost_run), "has 1 runs of violations for its 2 seeds done"),
+        "negative": (json.dumps(negative), "greater than or equal to 0"),
+        "manifest": ((local_sweep / "sweep.json").read_text(), "not a saved sweep summary"),
+    }
+    for name, (content, why) in damaged.items():
+        path = tmp_path / f"{name}.json"
+        path.write_text(content)
+        result = runner.invoke(app, ["sweep", "--summary", str(path)])
+        assert result.exit_code == 2, (name, result.output)
+        message = " ".join(result.stderr.split())
+        assert why in message and "mpmlctl sweep --summary DIR --json > FILE" in message, (name, message)
+        assert not (tmp_path / "safety.png").exists()  # nothing drawn from a damaged file
+
+
 def test_ray_gives_identical_cells(local_sweep: Path, tmp_path: Path, base: Path) -> None:
     pytest.importorskip("ray")
     result = CliRunner().invoke(
@@ -577,6 +623,8 @@ def test_killed_cell_without_retries_is_marked_failed(tmp_path: Path, base: Path
 def test_bad_sweep_arguments_are_refused(tmp_path: Path, base: Path, runner: CliRunner) -> None:
     summary = runner.invoke(app, ["sweep", "--summary", str(tmp_path)])
     assert summary.exit_code == 2 and "not a sweep folder" in summary.stderr
+    missing = runner.invoke(app, ["sweep", "--summary", str(tmp_path / "part.json")])
+    assert missing.exit_code == 2 and "no such sweep folder or saved summary" in missing.stderr
     executor = runner.invoke(app, ["sweep", "-p", str(base), "--executor", "slurm", "--out", str(tmp_path / "x")])
     assert executor.exit_code == 2 and "expected local or ray" in executor.stderr
     grid = runner.invoke(app, ["sweep", "-p", str(base), "--grid", "gamma", "--out", str(tmp_path / "y")])

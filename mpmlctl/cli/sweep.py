@@ -39,14 +39,18 @@ def _fmt(mean: float, half: float) -> str:
     return f"{mean:.1f}" + ("" if math.isnan(half) else f" ±{half:.1f}")
 
 
-def print_summary(folders: Sequence[Path], json_out: bool, figure_path: Path | None = None) -> None:
-    """One table and one figure over the grid points of every folder (the figure: ``figure_path``, by
-    default ``safety.png`` in the first folder)."""
-    from mpmlctl.sweep_summary import figure, summarize
+def print_summary(sources: Sequence[Path], json_out: bool, figure_path: Path | None = None) -> None:
+    """One table and one figure over the grid points of every sweep folder or saved summary (the figure:
+    ``figure_path``, by default ``safety.png`` in the first folder, or beside the first saved summary)."""
+    from mpmlctl.sweep_summary import figure, load_saved, summarize
 
-    folders = distinct_paths(folders)  # a folder named twice is summarized once
-    points = [p for folder in folders for p in summarize(folder)]
-    png = figure(points, figure_path or folders[0] / "safety.png")
+    sources = distinct_paths(sources)  # a folder named twice is summarized once
+    for source in sources:
+        if not source.exists():
+            raise ConfigError(f"--summary {source}: no such sweep folder or saved summary; check the path")
+    points = [p for source in sources for p in (load_saved(source) if source.is_file() else summarize(source))]
+    first = sources[0].parent if sources[0].is_file() else sources[0]
+    png = figure(points, figure_path or first / "safety.png")
     if json_out:
         print_json(
             [
@@ -59,12 +63,13 @@ def print_summary(folders: Sequence[Path], json_out: bool, figure_path: Path | N
                     "falls_ci95": p.falls.half_width,
                     "violations": p.violations.mean,
                     "violations_ci95": p.violations.half_width,
+                    "per_run": p.per_run,
                 }
                 for p in points
             ]
         )
         return
-    shown = ", ".join(str(f) for f in folders)
+    shown = ", ".join(str(f) for f in sources)
     table = Table(title=f"Sweep {shown}: falls and constraint violations summed over learning episodes")
     for column in ("grid point", "learner", "sigma", "seeds done", "failed", "falls", "violations", "steps"):
         table.add_column(column, justify="left" if column in ("grid point", "learner") else "right")
@@ -80,10 +85,9 @@ def print_summary(folders: Sequence[Path], json_out: bool, figure_path: Path | N
             "-" if math.isnan(p.steps.mean) else f"{p.steps.mean:,.0f}",
         )
     console.print(table)
-    console.print(
-        f"± is the 95% confidence half width over seeds; figure: {png}; Table I: mpmlctl eval "
-        + " ".join(str(f / "runs") for f in folders)
-    )
+    folders = [f for f in sources if not f.is_file()]  # a saved summary has no runs left to evaluate
+    table_one = "; Table I: mpmlctl eval " + " ".join(str(f / "runs") for f in folders) if folders else ""
+    console.print(f"± is the 95% confidence half width over seeds; figure: {png}{table_one}")
 
 
 @app.command("sweep")
@@ -112,10 +116,19 @@ def sweep_command(
     ),
     out: Path | None = typer.Option(None, "--out", help="Sweep folder (default: sweeps/<profile>)."),
     summary: list[Path] | None = typer.Option(
-        None, "--summary", help="Only print the summary of this sweep folder (repeatable: one table over all)."
+        None,
+        "--summary",
+        help=(
+            "Only print the summary of this sweep folder, or of one saved with --json (repeatable: one table over all)."
+        ),
     ),
     figure: Path | None = typer.Option(
-        None, "--figure", help="With --summary: where the figure goes (default: safety.png in the first folder)."
+        None,
+        "--figure",
+        help=(
+            "With --summary: where the figure goes (default: safety.png in the first folder, or beside the first"
+            " saved summary)."
+        ),
     ),
     json_out: bool = JSON_OPTION,
 ) -> None:
