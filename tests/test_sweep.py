@@ -200,6 +200,15 @@ def test_a_saved_summary_makes_the_same_table_and_figure(local_sweep: Path, tmp_
     assert f"mpmlctl eval {local_sweep / 'runs'}" in " ".join(mixed.stdout.split())
     table = runner.invoke(app, ["sweep", "--summary", str(saved)])
     assert table.exit_code == 0 and "Table I" not in table.stdout  # no runs left to evaluate
+    parts = tmp_path / "parts"  # a folder of saved summaries stands for all of them
+    parts.mkdir()
+    rows = json.loads(from_folder.stdout)
+    for i, row in enumerate(rows):
+        (parts / f"part{i}.json").write_text(json.dumps([row]))
+    joined = runner.invoke(app, ["sweep", "--summary", str(parts), "--json", "--figure", str(tmp_path / "c.png")])
+    assert joined.exit_code == 0, joined.output
+    assert json.loads(joined.stdout) == rows
+    assert (tmp_path / "c.png").read_bytes() == (tmp_path / "a.png").read_bytes()
 
 
 def test_a_damaged_saved_summary_is_refused_and_names_its_repair(
@@ -625,6 +634,7 @@ def test_bad_sweep_arguments_are_refused(tmp_path: Path, base: Path, runner: Cli
     assert summary.exit_code == 2 and "not a sweep folder" in summary.stderr
     missing = runner.invoke(app, ["sweep", "--summary", str(tmp_path / "part.json")])
     assert missing.exit_code == 2 and "no such sweep folder or saved summary" in missing.stderr
+    assert "holds no saved summary (*.json)" in " ".join(summary.stderr.split())
     executor = runner.invoke(app, ["sweep", "-p", str(base), "--executor", "slurm", "--out", str(tmp_path / "x")])
     assert executor.exit_code == 2 and "expected local or ray" in executor.stderr
     grid = runner.invoke(app, ["sweep", "-p", str(base), "--grid", "gamma", "--out", str(tmp_path / "y")])

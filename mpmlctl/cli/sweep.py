@@ -44,13 +44,10 @@ def print_summary(sources: Sequence[Path], json_out: bool, figure_path: Path | N
     ``figure_path``, by default ``safety.png`` in the first folder, or beside the first saved summary)."""
     from mpmlctl.sweep_summary import figure, load_saved, summarize
 
-    sources = distinct_paths(sources)  # a folder named twice is summarized once
-    for source in sources:
-        if not source.exists():
-            raise ConfigError(f"--summary {source}: no such sweep folder or saved summary; check the path")
+    first = sources[0]
+    sources = distinct_paths(path for source in sources for path in _summary_sources(source))
     points = [p for source in sources for p in (load_saved(source) if source.is_file() else summarize(source))]
-    first = sources[0].parent if sources[0].is_file() else sources[0]
-    png = figure(points, figure_path or first / "safety.png")
+    png = figure(points, figure_path or (first.parent if first.is_file() else first) / "safety.png")
     if json_out:
         print_json(
             [
@@ -90,6 +87,21 @@ def print_summary(sources: Sequence[Path], json_out: bool, figure_path: Path | N
     console.print(f"± is the 95% confidence half width over seeds; figure: {png}{table_one}")
 
 
+def _summary_sources(path: Path) -> list[Path]:
+    """A sweep folder, a saved summary, or a folder of saved summaries (its ``*.json``, in name order)."""
+    if not path.exists():
+        raise ConfigError(f"--summary {path}: no such sweep folder or saved summary; check the path")
+    if path.is_file() or (path / "sweep.json").is_file():
+        return [path]
+    saved = sorted(path.glob("*.json"))
+    if not saved:
+        raise ConfigError(
+            f"'{path}' is not a sweep folder (no sweep.json) and holds no saved summary (*.json); give a folder"
+            " made by 'mpmlctl sweep', or summaries saved with 'mpmlctl sweep --summary DIR --json > FILE'"
+        )
+    return saved
+
+
 @app.command("sweep")
 @command
 def sweep_command(
@@ -119,7 +131,8 @@ def sweep_command(
         None,
         "--summary",
         help=(
-            "Only print the summary of this sweep folder, or of one saved with --json (repeatable: one table over all)."
+            "Only print the summary of this sweep folder, of one saved with --json, or of a folder of those"
+            " (repeatable: one table over all)."
         ),
     ),
     figure: Path | None = typer.Option(
