@@ -69,11 +69,14 @@ def summarize(folder: Path) -> list[GridPoint]:
                 failed += 1
         values = {"learner.plugin": str(manifest["base"].get("learner", {}).get("plugin", ""))}
         values.update(dict(v.split("=", 1) for v in cells[0]["overrides"]))
-        per_run = {"falls": falls, "violations": violations, "steps": steps}
-        points.append(
-            GridPoint(profile, values, len(falls), failed, stat(falls), stat(violations), stat(steps), per_run)
-        )
+        points.append(of_runs(profile, values, failed, {"falls": falls, "violations": violations, "steps": steps}))
     return points
+
+
+def of_runs(profile: str, values: dict[str, str], failed: int, runs: dict[str, list[float]]) -> GridPoint:
+    """A grid point from its finished runs' own sums, by measure: every statistic is derived from them."""
+    falls, violations, steps = (stat(runs[m]) for m in ("falls", "violations", "steps"))
+    return GridPoint(profile, values, len(runs["falls"]), failed, falls, violations, steps, runs)
 
 
 Count = Annotated[float, Field(ge=0, allow_inf_nan=False)]
@@ -111,19 +114,20 @@ def load_saved(path: Path) -> list[GridPoint]:
     points = []
     for s in saved:
         runs = s.per_run.model_dump()
-        for measure, mean in (("falls", s.falls), ("violations", s.violations), ("steps", None)):
-            if len(runs[measure]) != s.seeds_done:
+        for measure, values in runs.items():
+            if len(values) != s.seeds_done:
                 raise RunError(
-                    f"{path}: grid point '{s.profile}' has {len(runs[measure])} runs of {measure} for its"
+                    f"{path}: grid point '{s.profile}' has {len(values)} runs of {measure} for its"
                     f" {s.seeds_done} seeds done; {SAVE_HINT}"
                 )
-            if measure != "steps" and not _agrees(mean, stat(runs[measure]).mean):
+        point = of_runs(s.profile, s.values, s.seeds_failed, runs)
+        for measure, mean in (("falls", s.falls), ("violations", s.violations)):
+            if not _agrees(mean, getattr(point, measure).mean):
                 raise RunError(
                     f"{path}: grid point '{s.profile}': its mean {measure} ({mean}) is not the mean of its runs"
                     f" (the file was edited); {SAVE_HINT}"
                 )
-        falls, violations, steps = (stat(runs[m]) for m in ("falls", "violations", "steps"))
-        points.append(GridPoint(s.profile, s.values, s.seeds_done, s.seeds_failed, falls, violations, steps, runs))
+        points.append(point)
     return points
 
 
