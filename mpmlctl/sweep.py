@@ -24,7 +24,7 @@ import time
 from collections.abc import Callable, Collection, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 from pydantic import BaseModel, TypeAdapter, ValidationError
 
@@ -316,14 +316,21 @@ def load_status(folder: Path) -> dict[str, dict[str, Any]]:
     path = folder / "status.json"
     if not path.is_file():
         return {}
+    fix = "delete it (the cells' checkpoints say which are done)"
+    status = read_json(path, _STATUS, "unreadable sweep status", fix)
+    return {name: entry.model_dump() for name, entry in status.items()}
+
+
+T = TypeVar("T")
+
+
+def read_json(path: Path, schema: TypeAdapter[T], what: str, fix: str) -> T:
+    """The file parsed and validated, or a one-line error: the file, what it is not and why, and the fix."""
     try:
-        status = _STATUS.validate_json(path.read_bytes())
+        return schema.validate_json(path.read_bytes())
     except (OSError, ValidationError) as exc:
         why = str(exc) if isinstance(exc, OSError) else first_error(exc)
-        raise RunError(
-            f"{path}: unreadable sweep status ({why}); delete it (the cells' checkpoints say which are done)"
-        ) from None
-    return {name: entry.model_dump() for name, entry in status.items()}
+        raise RunError(f"{path}: {what} ({why}); {fix}") from None
 
 
 def first_error(exc: ValidationError) -> str:
@@ -346,19 +353,16 @@ class _Manifest(BaseModel):
     cells: list[_ManifestCell]
 
 
+_OBJECT = TypeAdapter(dict[str, Any])
+
+
 def load_sweep(folder: Path) -> dict[str, Any]:
     path = folder / "sweep.json"
     if not path.is_file():
         raise RunError(f"'{folder}' is not a sweep folder (no sweep.json); give a folder made by 'mpmlctl sweep'")
-    try:
-        data = json.loads(path.read_text(encoding="utf-8"))
-        if not isinstance(data, dict):
-            raise ValueError("not a JSON object")
-    except (OSError, ValueError) as exc:  # json's and unicode's decode errors are ValueErrors
-        raise RunError(
-            f"{path}: unreadable sweep manifest ({exc}); put the original back, or choose another --out"
-        ) from exc
-    if data.get("format") != FORMAT:
+    what, fix = "unreadable sweep manifest", "put the original back, or choose another --out"
+    data = read_json(path, _OBJECT, what, fix)
+    if data.get("format") != FORMAT:  # before the keys: another version's keys may differ
         raise RunError(
             f"{folder} holds a sweep of another mpmlctl version (format {data.get('format')},"
             f" this one writes {FORMAT}); use that version, or choose another --out"
@@ -366,9 +370,7 @@ def load_sweep(folder: Path) -> dict[str, Any]:
     try:
         _Manifest.model_validate(data)
     except ValidationError as exc:
-        raise RunError(
-            f"{path}: unreadable sweep manifest ({first_error(exc)}); put the original back, or choose another --out"
-        ) from None
+        raise RunError(f"{path}: {what} ({first_error(exc)}); {fix}") from None
     return data
 
 

@@ -15,14 +15,14 @@ import matplotlib.pyplot as plt
 import numpy as np
 from matplotlib.figure import Figure
 from matplotlib.ticker import StrMethodFormatter
-from pydantic import BaseModel, Field, NonNegativeInt, TypeAdapter, ValidationError
+from pydantic import BaseModel, Field, NonNegativeInt, TypeAdapter
 
 from mpmlctl.errors import RunError
 from mpmlctl.evaluation import Cell as Stat
 from mpmlctl.evaluation import cell as stat
 from mpmlctl.evaluation import last_checkpoint
 from mpmlctl.plotting import count_axis, save_figure
-from mpmlctl.sweep import SIGMA_KEY, first_error, load_status, load_sweep
+from mpmlctl.sweep import SIGMA_KEY, load_status, load_sweep, read_json
 
 SAVE_HINT = "save it again with 'mpmlctl sweep --summary DIR --json > FILE'"
 
@@ -106,11 +106,7 @@ _SAVED = TypeAdapter(list[_SavedPoint])
 def load_saved(path: Path) -> list[GridPoint]:
     """The grid points of a saved summary: each run's own sums, so that the table and the figure can be made
     again after the run folders are gone. Its means must be the means of its runs, or the file was edited."""
-    try:
-        saved = _SAVED.validate_json(path.read_bytes())
-    except (OSError, ValidationError) as exc:
-        why = str(exc) if isinstance(exc, OSError) else first_error(exc)
-        raise RunError(f"{path}: not a saved sweep summary ({why}); {SAVE_HINT}") from None
+    saved = read_json(path, _SAVED, "not a saved sweep summary", SAVE_HINT)
     points = []
     for s in saved:
         runs = s.per_run.model_dump()

@@ -430,8 +430,8 @@ def test_different_grid_in_same_folder_is_refused(local_sweep: Path, runner: Cli
 @pytest.mark.parametrize(
     ("manifest", "named"),
     [
-        ("{", "unreadable sweep manifest (Expecting"),
-        ("[]", "not a JSON object"),
+        ("{", "unreadable sweep manifest (Invalid JSON"),
+        ("[]", "Input should be an object"),
         (json.dumps({"format": sweep_module.FORMAT}), "base: Field required"),
     ],
 )
